@@ -1,0 +1,239 @@
+"""The denoising-contractive autoencoder: dataset, loss, and K encoders pretrained at once.
+
+Loss per sample (DESIGN.md): ``||x - D(E(x̃))||² + λ·||∂E(x)/∂x||²_F`` — the *clean*
+state x reconstructed from its *noisy* copy x̃, plus the squared Frobenius norm of the
+encoder's Jacobian at the clean x. Both terms are summed over dimensions and averaged
+over the batch.
+
+Bounds for the uniformly sampled states (``ae.bounds``):
+
+- ``env``: the environment's observation-space bounds (LunarLander-v3: x, y ±2.5,
+  velocities ±10, angle ±2π, angular velocity ±10); leg flags are fair coin flips.
+- ``paper``: the paper's Table 1 — speeds ±5, angle ±3.14, angular velocity ±5 — except
+  x, y, which the table gives as ±90. LunarLander's x and y are normalised to about
+  ±1 (the observation space says ±2.5), so ±90 reads as a typo; we use ±2.5.
+- ``rollouts``: states visited by a uniformly random policy, without observation noise.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from aesweep.config import AEConfig
+from aesweep.env import observation_bounds
+from aesweep.nets import Layers, StackedAdam, StackedMLP, copy_agents, detached
+from aesweep.seeding import BlockStream, stream, torch_generator
+
+_LUNAR_IDS = ("LunarLander-v3", "LunarLander-v2")
+_LUNAR_FLAG_DIMS = (6, 7)
+_PAPER_LOW = np.array([-2.5, -2.5, -5.0, -5.0, -3.14, -5.0, 0.0, 0.0])
+_PAPER_HIGH = -_PAPER_LOW + np.array([0, 0, 0, 0, 0, 0, 1.0, 1.0])
+
+
+def sample_states(bounds: str, n: int, env_id: str, rng: np.random.Generator) -> np.ndarray:
+    """n states, shape (n, obs_dim), float32, sampled as ``bounds`` says (module docstring)."""
+    is_lunar = env_id in _LUNAR_IDS
+    if bounds == "rollouts":
+        return _rollout_states(env_id, n, rng)
+    if bounds == "paper":
+        if not is_lunar:
+            raise ValueError(f"ae.bounds: 'paper' bounds are LunarLander's; env is {env_id!r}")
+        low, high = _PAPER_LOW, _PAPER_HIGH
+    else:
+        low, high = observation_bounds(env_id)
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise ValueError(f"ae.bounds: {env_id!r} has unbounded observations; use 'rollouts'")
+    states = rng.uniform(low, high, size=(n, len(low)))
+    if is_lunar:
+        flags = list(_LUNAR_FLAG_DIMS)
+        states[:, flags] = rng.integers(0, 2, size=(n, len(flags)))
+    return states.astype(np.float32)
+
+
+def _rollout_states(env_id: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    env = gym.make(env_id, disable_env_checker=True)
+    env.action_space.seed(int(rng.integers(2**31 - 1)))
+    obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)))
+    states: list[np.ndarray] = []
+    while len(states) < n:
+        states.append(obs)
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return np.asarray(states, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class AEDataset:
+    """Clean and noisy states for K agents: tensors of shape (K, N, obs_dim)."""
+
+    train_clean: torch.Tensor
+    train_noisy: torch.Tensor
+    val_clean: torch.Tensor
+    val_noisy: torch.Tensor
+
+
+def make_dataset(config: AEConfig, env_id: str, seeds: list[int]) -> AEDataset:
+    """Each agent's dataset from its own ``ae_data`` stream; no training-env interaction."""
+    parts: list[list[np.ndarray]] = [[], [], [], []]
+    for seed in seeds:
+        rng = stream(seed, "ae_data")
+        for i, size in ((0, config.dataset_size), (2, config.validation_size)):
+            clean = sample_states(config.bounds, size, env_id, rng)
+            noisy = clean + rng.normal(0.0, config.noise_std, clean.shape).astype(np.float32)
+            parts[i].append(clean)
+            parts[i + 1].append(noisy)
+    tensors = [torch.from_numpy(np.stack(p)) for p in parts]
+    return AEDataset(*tensors)
+
+
+@dataclass(frozen=True)
+class Autoencoder:
+    """The architecture of K stacked autoencoders; parameters live in a (K, P) tensor."""
+
+    obs_dim: int
+    hidden_dim: int
+    latent_dim: int
+
+    @property
+    def encoder(self) -> StackedMLP:
+        return StackedMLP((self.obs_dim, self.hidden_dim, self.hidden_dim, self.latent_dim))
+
+    @property
+    def decoder(self) -> StackedMLP:
+        return StackedMLP((self.latent_dim, self.hidden_dim, self.hidden_dim, self.obs_dim))
+
+    def loss(
+        self, layers: Layers, clean: torch.Tensor, noisy: torch.Tensor, lam: float
+    ) -> torch.Tensor:
+        """Per-agent loss (K,) on a batch: reconstruction of clean from noisy + λ·‖J‖²_F.
+
+        ``layers``: encoder layers followed by decoder layers.
+        """
+        n = len(self.encoder.sizes) * 2 - 2
+        enc, dec = layers[:n], layers[n:]
+        recon = StackedMLP.forward(dec, StackedMLP.forward(enc, noisy))
+        recon_err = (recon - clean).pow(2).sum(-1).mean(-1)
+        if lam == 0.0:
+            return recon_err
+        with torch.no_grad():  # the masks carry no gradient
+            _, masks = StackedMLP.forward_with_masks(enc, clean)
+        return recon_err + lam * jacobian_sq_norm(enc, masks).mean(-1)
+
+
+def jacobian_sq_norm(layers: Layers, masks: Layers) -> torch.Tensor:
+    """Exact ``||∂f(x)/∂x||²_F`` per sample, shape (K, B), for a ReLU MLP f.
+
+    With z = relu(relu(x W1 + b1) W2 + b2) W3 + b3, the Jacobian at x is
+    ``W1 · diag(m1) · W2 · diag(m2) · W3`` (m: the ReLU masks at x). We multiply the chain
+    from the narrow end, as batched matmuls over all B samples at once. (``grad(z, x,
+    ones)`` would give ‖1ᵀJ‖², the norm of the column sum, which is not this.)
+
+    ``masks``: the hidden layers' ReLU masks at x, (K, B, H) each, from
+    ``StackedMLP.forward_with_masks``.
+    """
+    weights = layers[0::2]  # (K, in, out) each
+    k, b = masks[0].shape[0], masks[0].shape[1]
+    if weights[0].shape[1] > weights[-1].shape[2]:
+        # Transpose the chain so it starts at the narrow output end: Jᵀ = W3ᵀ D2 W2ᵀ D1 W1ᵀ.
+        weights = [w.transpose(1, 2) for w in reversed(weights)]
+        masks = list(reversed(masks))
+    width = weights[0].shape[2]
+    chain = weights[0].unsqueeze(1) * masks[0].unsqueeze(2)  # (K, B, n0, H1)
+    n0 = chain.shape[2]
+    chain = chain.reshape(k, b * n0, width)
+    for w, mask in zip(weights[1:-1], masks[1:], strict=True):
+        chain = torch.bmm(chain, w).view(k, b, n0, -1) * mask.unsqueeze(2)
+        chain = chain.reshape(k, b * n0, -1)
+    jac = torch.bmm(chain, weights[-1])  # (K, B * n0, n_last)
+    return jac.view(k, b, -1).pow(2).sum(-1)
+
+
+@dataclass(frozen=True)
+class PretrainResult:
+    """K pretrained encoders (best validation weights) and their loss curves."""
+
+    model: Autoencoder
+    layers: Layers  # best weights, encoder layers then decoder layers, (K, ...) each
+    eval_steps: list[list[int]]  # per agent: the steps at which losses were recorded
+    train_loss: list[list[float]]  # per agent: mean training loss since the previous record
+    # (at step 0: the loss of the first batch, before any update)
+    val_loss: list[list[float]]  # per agent: validation loss at each record (step 0 = untrained)
+    best_step: list[int]
+    steps: list[int]  # per agent: steps trained before early stopping
+    wall_s: float
+
+    @property
+    def encoder(self) -> Layers:
+        """The encoder part of the best weights."""
+        return self.layers[: len(self.model.encoder.sizes) * 2 - 2]
+
+
+def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> PretrainResult:
+    """Train one autoencoder per seed, all K at once, with per-agent early stopping."""
+    start = time.perf_counter()
+    data = make_dataset(config, env_id, seeds)
+    model = Autoencoder(obs_dim, config.hidden_dim, config.latent_dim)
+    k = len(seeds)
+    gens = [torch_generator(s, "ae_init") for s in seeds]
+    layers = model.encoder.init(gens, True) + model.decoder.init(gens, True)
+    adam = StackedAdam(layers, config.lr)
+    batches = BlockStream([stream(s, "ae_batches") for s in seeds], config.batch_size, 256)
+    n_train = data.train_clean.shape[1]
+    rows = torch.arange(k).unsqueeze(1)
+    lam = config.contractive_lambda
+
+    def val_loss() -> torch.Tensor:
+        with torch.no_grad():
+            return model.loss(layers, data.val_clean, data.val_noisy, lam)
+
+    best_val = val_loss()
+    best_layers = detached(layers)
+    best_step = torch.zeros(k, dtype=torch.long)
+    active = torch.ones(k, dtype=torch.bool)
+    eval_steps: list[list[int]] = [[0] for _ in seeds]
+    train_curve: list[list[float]] = [[] for _ in seeds]  # step 0: the first batch's loss
+    val_curve = [[float(v)] for v in best_val]
+    steps = [0] * k
+    running = torch.zeros(k)
+    for step in range(1, config.max_steps + 1):
+        idx = torch.from_numpy((batches.next() * n_train).astype(np.int64))
+        loss = model.loss(layers, data.train_clean[rows, idx], data.train_noisy[rows, idx], lam)
+        adam.step(loss.sum(), None if bool(active.all()) else active)
+        running += loss.detach()
+        if step == 1:
+            for i, value in enumerate(loss.tolist()):
+                train_curve[i].append(value)
+        if step % config.eval_every != 0 and step != config.max_steps:
+            continue
+        since = step - max(e[-1] for e in eval_steps)
+        current = val_loss()
+        improved = (current < best_val) & active
+        best_val = torch.where(improved, current, best_val)
+        copy_agents(best_layers, layers, improved)
+        best_step[improved] = step
+        for i in torch.nonzero(active).flatten().tolist():
+            eval_steps[i].append(step)
+            train_curve[i].append(float(running[i]) / since)
+            val_curve[i].append(float(current[i]))
+            steps[i] = step
+        running.zero_()
+        active &= (step - best_step) < config.patience
+        if not active.any():
+            break
+    return PretrainResult(
+        model=model,
+        layers=best_layers,
+        eval_steps=eval_steps,
+        train_loss=train_curve,
+        val_loss=val_curve,
+        best_step=best_step.tolist(),
+        steps=steps,
+        wall_s=time.perf_counter() - start,
+    )

@@ -1,0 +1,281 @@
+"""DQN for K agents in lockstep: stacked Q-networks, K environments, one replay array.
+
+Read top to bottom, :func:`train_dqn` is the usual DQN loop (seed, envs, networks, loop),
+with every array carrying a leading K axis. Agent k has its own networks, environment,
+replay rows, ε and random streams (from seed ``seed + k``); nothing is shared between
+agents except the arithmetic. An agent that has used its budget stops stepping and
+learning while the others go on.
+
+Augmented arm: the state fed to Q is ``[s̃, E(s̃)]`` with the agent's frozen pretrained
+encoder E. The latent is computed once, when the observation arrives, and stored in the
+replay row, so learning never runs the encoder.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from aesweep.config import TrialConfig
+from aesweep.env import env_dims, make_env
+from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, soft_update
+from aesweep.seeding import BlockStream, int_seed, stream, torch_generator
+
+
+class DivergenceError(RuntimeError):
+    """Training produced a non-finite loss, Q-value or return."""
+
+
+@dataclass
+class Progress:
+    """A snapshot handed to the progress callback after every finished episode."""
+
+    episodes: list[int]  # per agent, episodes finished
+    env_steps: int  # summed over agents
+    returns: list[list[float]]  # per agent, all episode returns so far (live lists; do not mutate)
+    elapsed_s: float
+    budget_episodes: int
+
+
+@dataclass(frozen=True)
+class DQNRun:
+    """What training returns, as data. Lists are per agent."""
+
+    returns: list[list[float]]
+    episode_steps: list[list[int]]
+    losses: list[list[float]]  # mean TD loss over each episode's learning steps (nan: none)
+    eval_returns: list[list[float]]
+    env_steps: list[int]  # training env steps per agent
+    wall_s: float  # training loop only
+    eval_wall_s: float
+    q_layers: Layers  # final online Q-networks, (K, ...) each
+
+
+class _Augment:
+    """Maps noisy observations (n, obs_dim) of given agents to Q inputs (n, in_dim)."""
+
+    def __init__(self, encoder: Layers | None) -> None:
+        self.encoder = encoder
+        self.latent_dim = 0 if encoder is None else encoder[-1].shape[-1]
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, agents: list[int] | None = None) -> torch.Tensor:
+        x = torch.from_numpy(obs)
+        if self.encoder is None:
+            return x
+        layers = self.encoder if agents is None else [t[agents] for t in self.encoder]
+        z = StackedMLP.forward(layers, x.unsqueeze(1)).squeeze(1)
+        return torch.cat([x, z], dim=1)
+
+
+def train_dqn(
+    config: TrialConfig,
+    encoder: Layers | None = None,
+    progress: Callable[[Progress], None] | None = None,
+) -> DQNRun:
+    """Train K agents (``config.seeds``) of one arm; ``encoder`` set means the AE arm.
+
+    ``encoder``: the frozen encoders' layers, (K, ...) each.
+    """
+    dqn, budget = config.dqn, config.budget
+    seeds = config.seed_list
+    k_agents = len(seeds)
+    obs_dim, n_actions = env_dims(config.scenario.env_id)
+    augment = _Augment(encoder)
+    in_dim = obs_dim + augment.latent_dim
+    torch.set_grad_enabled(True)
+
+    # Environments: each with its own noise stream and reset seed.
+    envs = [make_env(config.scenario, stream(s, "obs_noise")) for s in seeds]
+    first = [
+        env.reset(seed=int_seed(s, "env_reset"))[0] for env, s in zip(envs, seeds, strict=True)
+    ]
+    current = augment(np.stack(first).astype(np.float32))
+
+    # Networks: online and target Q, one Adam over the stacked parameters.
+    qnet = StackedMLP((in_dim, *dqn.hidden_sizes, n_actions))
+    online = qnet.init([torch_generator(s, "q_init") for s in seeds], requires_grad=True)
+    target = detached(online)
+    adam = StackedAdam(online, dqn.lr)
+
+    # Replay: one row per transition, [s, a, r, terminated, s'], for every agent at once.
+    # Every active agent adds one row per step, so all active agents share `size` and `pos`.
+    a_col, r_col, term_col, next_col = in_dim, in_dim + 1, in_dim + 2, in_dim + 3
+    width = 2 * in_dim + 3
+    # Touched up front (fill_), so a trial that fits in memory at its start fits to its end.
+    replay = torch.empty(k_agents, dqn.buffer_size, width).fill_(0.0)
+    replay_flat = replay.view(-1, width)  # gathers use index_select on this
+    agent_offsets = (torch.arange(k_agents) * dqn.buffer_size).unsqueeze(1)
+    size = pos = 0
+    explore = BlockStream([stream(s, "exploration") for s in seeds], per_draw=2)
+    replay_draws = BlockStream([stream(s, "replay") for s in seeds], dqn.batch_size, block=256)
+
+    eps = np.full(k_agents, dqn.eps_start)
+    active = list(range(k_agents))
+    active_mask = torch.ones(k_agents, dtype=torch.bool)
+    ep_return = np.zeros(k_agents)
+    ep_steps = np.zeros(k_agents, dtype=np.int64)
+    returns: list[list[float]] = [[] for _ in seeds]
+    episode_steps: list[list[int]] = [[] for _ in seeds]
+    losses: list[list[float]] = [[] for _ in seeds]
+    env_steps = [0] * k_agents
+    loss_sum = torch.zeros(k_agents)
+    loss_count = np.zeros(k_agents, dtype=np.int64)
+    step = 0
+    start = time.perf_counter()
+
+    def learn() -> None:
+        idx = torch.from_numpy((replay_draws.next() * size).astype(np.int64)) + agent_offsets
+        batch = replay_flat.index_select(0, idx.view(-1)).view(k_agents, -1, width)
+        with torch.no_grad():
+            q_next = qnet.forward(target, batch[..., next_col:]).amax(-1)
+            # Bootstrap unless the episode *terminated*; a time-limit truncation bootstraps.
+            y = batch[..., r_col] + dqn.gamma * (1.0 - batch[..., term_col]) * q_next
+        q_all = qnet.forward(online, batch[..., :in_dim])
+        q = q_all.gather(-1, batch[..., a_col : a_col + 1].long()).squeeze(-1)
+        td = (q - y).pow(2).mean(-1)  # (K,) per-agent MSE
+        all_active = len(active) == k_agents
+        loss = td.sum() if all_active else (td * active_mask).sum()
+        adam.step(loss, None if all_active else active_mask)
+        soft_update(target, online, dqn.tau)  # after each learning step
+        loss_sum.add_(td.detach())
+        loss_count[active] += 1
+
+    while active:
+        # Act: ε-greedy per agent; the Q forward is skipped when every agent explores.
+        draw = explore.next()
+        explore_now = draw[:, 0] < eps
+        actions = (draw[:, 1] * n_actions).astype(np.int64)
+        if not explore_now.all():
+            with torch.no_grad():
+                greedy = qnet.forward(online, current.unsqueeze(1)).squeeze(1).argmax(-1)
+            actions = np.where(explore_now, actions, greedy.numpy())
+
+        # Step every active agent's environment.
+        next_obs = np.zeros((k_agents, obs_dim), dtype=np.float32)
+        scalars = np.zeros((k_agents, 3), dtype=np.float32)  # action, reward, terminated
+        scalars[:, 0] = actions
+        ended = []
+        for k in active:
+            obs, reward, terminated, truncated, _ = envs[k].step(int(actions[k]))
+            next_obs[k] = obs
+            scalars[k, 1] = reward
+            scalars[k, 2] = terminated
+            if terminated or truncated:
+                ended.append(k)
+        following = augment(next_obs)
+        row = torch.cat([current, torch.from_numpy(scalars), following], dim=1)
+        if len(active) == k_agents:
+            replay[:, pos] = row
+        else:
+            replay[active, pos] = row[active]
+        pos = (pos + 1) % dqn.buffer_size
+        size = min(size + 1, dqn.buffer_size)
+        ep_return[active] += scalars[active, 1]
+        ep_steps[active] += 1
+        step += 1
+        current = following
+
+        # Episode ends: log, decay ε, reset (or retire the agent when its budget is used).
+        if ended:
+            resets = []
+            for k in ended:
+                returns[k].append(float(ep_return[k]))
+                episode_steps[k].append(int(ep_steps[k]))
+                env_steps[k] += int(ep_steps[k])
+                n = int(loss_count[k])
+                losses[k].append(float(loss_sum[k]) / n if n else math.nan)
+                if n and not math.isfinite(losses[k][-1]):
+                    raise DivergenceError(
+                        f"seed {seeds[k]}: non-finite TD loss in episode {len(returns[k])}"
+                    )
+                if not math.isfinite(returns[k][-1]):
+                    raise DivergenceError(
+                        f"seed {seeds[k]}: non-finite return in episode {len(returns[k])}"
+                    )
+                loss_sum[k] = 0.0
+                loss_count[k] = 0
+                ep_return[k] = 0.0
+                ep_steps[k] = 0
+                eps[k] = max(dqn.eps_end, eps[k] * dqn.eps_decay)
+                if len(returns[k]) >= budget.episodes:
+                    active.remove(k)
+                    active_mask[k] = False
+                else:
+                    next_obs[k] = envs[k].reset()[0]
+                    resets.append(k)
+            if resets:
+                current[resets] = augment(next_obs[resets], resets)
+            if progress is not None:
+                progress(
+                    Progress(
+                        [len(r) for r in returns],
+                        sum(env_steps) + int(ep_steps.sum()),
+                        returns,
+                        time.perf_counter() - start,
+                        budget.episodes,
+                    )
+                )
+
+        # An env-step cap ends every active agent at once (they are in lockstep); the
+        # unfinished episodes are dropped, so every logged episode is complete.
+        if budget.max_env_steps is not None and step >= budget.max_env_steps:
+            for k in active:
+                env_steps[k] += int(ep_steps[k])
+            active = []
+            break
+
+        if step % dqn.learn_every == 0 and size >= dqn.batch_size and active:
+            learn()
+    wall_s = time.perf_counter() - start
+
+    eval_start = time.perf_counter()
+    eval_returns = evaluate_greedy(config, online, augment)
+    for env in envs:
+        env.close()
+    return DQNRun(
+        returns=returns,
+        episode_steps=episode_steps,
+        losses=losses,
+        eval_returns=eval_returns,
+        env_steps=env_steps,
+        wall_s=wall_s,
+        eval_wall_s=time.perf_counter() - eval_start,
+        q_layers=detached(online),
+    )
+
+
+@torch.no_grad()
+def evaluate_greedy(config: TrialConfig, q_layers: Layers, augment: _Augment) -> list[list[float]]:
+    """``metrics.eval_episodes`` greedy episodes per agent on held-out env seeds, same σ_env."""
+    n_episodes = config.metrics.eval_episodes
+    seeds = config.seed_list
+    if n_episodes == 0:
+        return [[] for _ in seeds]
+    envs = [make_env(config.scenario, stream(s, "eval_noise")) for s in seeds]
+    first = [env.reset(seed=int_seed(s, "eval_env"))[0] for env, s in zip(envs, seeds, strict=True)]
+    obs = np.stack(first).astype(np.float32)
+    returns: list[list[float]] = [[] for _ in seeds]
+    ep_return = np.zeros(len(seeds))
+    active = list(range(len(seeds)))
+    while active:
+        actions = StackedMLP.forward(q_layers, augment(obs).unsqueeze(1)).squeeze(1).argmax(-1)
+        for k in list(active):
+            o, reward, terminated, truncated, _ = envs[k].step(int(actions[k]))
+            ep_return[k] += float(reward)
+            obs[k] = o
+            if terminated or truncated:
+                returns[k].append(float(ep_return[k]))
+                ep_return[k] = 0.0
+                if len(returns[k]) >= n_episodes:
+                    active.remove(k)
+                else:
+                    obs[k] = envs[k].reset()[0]
+    for env in envs:
+        env.close()
+    return returns

@@ -1,0 +1,142 @@
+"""K small MLPs with stacked parameters, and an Adam that updates them together.
+
+On a CPU, small-network RL is bound by per-operation overhead, not by FLOPs. Stacking
+the K agents' parameters layer by layer — ``W: (K, in, out)``, ``b: (K, 1, out)`` — makes
+a forward pass a handful of batched matmuls and the optimiser step one fused call,
+whatever K is. A network is a plain list ``[W1, b1, W2, b2, ...]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+Layers = list[torch.Tensor]
+
+
+@dataclass(frozen=True)
+class StackedMLP:
+    """Layer sizes ``(in, h1, ..., out)`` with ReLU between layers, for K agents."""
+
+    sizes: tuple[int, ...]
+
+    def init(self, generators: list[torch.Generator], requires_grad: bool = False) -> Layers:
+        """Fresh layers, torch.nn.Linear's default init, one generator per agent."""
+        layers: Layers = []
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(fan_in)
+            w, b = [], []
+            for gen in generators:  # once per trial, not per step
+                w.append(torch.rand(fan_in, fan_out, generator=gen) * 2 * bound - bound)
+                b.append(torch.rand(1, fan_out, generator=gen) * 2 * bound - bound)
+            layers += [torch.stack(w), torch.stack(b)]
+        return [t.requires_grad_(requires_grad) for t in layers]
+
+    @staticmethod
+    def forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
+        """x: (K, B, in) -> (K, B, out)."""
+        n = len(layers) // 2
+        for i in range(n):
+            x = torch.baddbmm(layers[2 * i + 1], x, layers[2 * i])
+            if i < n - 1:
+                x = torch.relu(x)
+        return x
+
+    @staticmethod
+    def forward_with_masks(layers: Layers, x: torch.Tensor) -> tuple[torch.Tensor, Layers]:
+        """Like forward, also returning each hidden layer's ReLU mask (for Jacobians)."""
+        n = len(layers) // 2
+        masks = []
+        for i in range(n):
+            x = torch.baddbmm(layers[2 * i + 1], x, layers[2 * i])
+            if i < n - 1:
+                mask = (x > 0).to(x.dtype)
+                masks.append(mask)
+                x = x * mask
+        return x, masks
+
+
+def detached(layers: Layers) -> Layers:
+    """A frozen copy."""
+    return [t.detach().clone() for t in layers]
+
+
+@torch.no_grad()
+def soft_update(target: Layers, online: Layers, tau: float) -> None:
+    """target ← (1 − τ)·target + τ·online, all layers in one call."""
+    torch._foreach_lerp_(target, [t.detach() for t in online], tau)
+
+
+@torch.no_grad()
+def copy_agents(dst: Layers, src: Layers, agents: torch.Tensor) -> None:
+    """dst[k] ← src[k] for the agents where the bool mask ``agents`` (K,) is True."""
+    for d, s in zip(dst, src, strict=True):
+        d[agents] = s.detach()[agents]
+
+
+class StackedAdam:
+    """Adam, exactly as torch.optim.Adam (no weight decay), over stacked layers.
+
+    It calls the fused kernel that torch.optim.Adam(fused=True) uses, without the
+    optimiser's per-call Python bookkeeping, which costs more than the kernel itself for
+    networks this small. Agents outside the ``active`` mask keep their parameters;
+    that is how an agent that finished its budget (or stopped early) stops learning
+    while the others go on in the same batch. All agents still learning have taken
+    the same number of steps, so one step count is right for each of them.
+    """
+
+    def __init__(
+        self,
+        layers: Layers,
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.layers = layers
+        self.lr = lr
+        self.betas = betas
+        self.eps = eps
+        self.exp_avg = [torch.zeros_like(t) for t in layers]
+        self.exp_avg_sq = [torch.zeros_like(t) for t in layers]
+        self.step_count = torch.zeros(())  # float32 scalar, as torch.optim keeps it
+
+    def step(self, loss: torch.Tensor, active: torch.Tensor | None = None) -> None:
+        """Backpropagate ``loss`` and update; ``active``: bool (K,), None means all."""
+        grads = list(torch.autograd.grad(loss, self.layers))
+        kept = None
+        if active is not None:
+            frozen = ~active
+            kept = [t.detach()[frozen].clone() for t in self.layers]
+        with torch.no_grad():
+            self.step_count += 1
+            torch._fused_adam_(
+                [t.detach() for t in self.layers],
+                grads,
+                self.exp_avg,
+                self.exp_avg_sq,
+                [],
+                [self.step_count] * len(self.layers),
+                lr=self.lr,
+                beta1=self.betas[0],
+                beta2=self.betas[1],
+                weight_decay=0.0,
+                eps=self.eps,
+                amsgrad=False,
+                maximize=False,
+            )
+            if kept is not None:
+                for t, keep in zip(self.layers, kept, strict=True):
+                    t[frozen] = keep
+
+    def state_dict(self) -> dict[str, object]:
+        return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "step": self.step_count}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        with torch.no_grad():
+            for dst, src in zip(self.exp_avg, state["exp_avg"], strict=True):  # type: ignore[call-overload]
+                dst.copy_(src)
+            for dst, src in zip(self.exp_avg_sq, state["exp_avg_sq"], strict=True):  # type: ignore[call-overload]
+                dst.copy_(src)
+            self.step_count.copy_(state["step"])  # type: ignore[arg-type]

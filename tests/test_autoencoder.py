@@ -1,0 +1,85 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.func import jacrev
+
+from aesweep.autoencoder import Autoencoder, jacobian_sq_norm, make_dataset, pretrain, sample_states
+from aesweep.config import AEConfig
+from aesweep.nets import StackedMLP
+
+
+@pytest.mark.parametrize("sizes", [(8, 64, 64, 2), (8, 64, 64, 4), (8, 64, 64, 12), (8, 16, 3)])
+def test_contractive_penalty_is_the_exact_squared_frobenius_norm(sizes: tuple[int, ...]) -> None:
+    mlp = StackedMLP(sizes)
+    layers = mlp.init([torch.Generator().manual_seed(i) for i in range(3)])
+    x = torch.randn(3, 6, sizes[0], generator=torch.Generator().manual_seed(9))
+    ours = jacobian_sq_norm(layers, StackedMLP.forward_with_masks(layers, x)[1])
+    for k in range(3):
+        agent = [t[k : k + 1] for t in layers]
+        for b in range(6):
+            jac = jacrev(lambda v, a=agent: StackedMLP.forward(a, v.view(1, 1, -1)).view(-1))(
+                x[k, b]
+            )
+            expected = jac.pow(2).sum()
+            torch.testing.assert_close(ours[k, b], expected, rtol=1e-5, atol=1e-7)
+            # The tempting shortcut grad(z, x, ones) gives ||1ᵀJ||², which differs.
+            assert not torch.isclose(jac.sum(0).pow(2).sum(), expected, rtol=1e-3)
+
+
+def test_bounds_kinds() -> None:
+    rng = np.random.default_rng(0)
+    env = sample_states("env", 5000, "LunarLander-v3", rng)
+    assert env.shape == (5000, 8) and env.dtype == np.float32
+    assert np.abs(env[:, 0]).max() <= 2.5 and np.abs(env[:, 0]).max() > 2.4
+    assert set(np.unique(env[:, 6:])) == {0.0, 1.0}  # leg flags are coin flips
+    assert 0.45 < env[:, 6].mean() < 0.55
+    paper = sample_states("paper", 5000, "LunarLander-v3", rng)
+    assert np.abs(paper[:, 2:4]).max() <= 5.0 and np.abs(paper[:, 4]).max() <= 3.14
+    rollouts = sample_states("rollouts", 500, "LunarLander-v3", rng)
+    assert rollouts.shape == (500, 8) and np.abs(rollouts[:, 0]).max() < 1.5
+
+
+def test_dataset_noise_and_per_seed_streams() -> None:
+    config = AEConfig(noise_std=0.05, dataset_size=4000, validation_size=100)
+    data = make_dataset(config, "LunarLander-v3", [0, 1])
+    noise = (data.train_noisy - data.train_clean).numpy()
+    assert abs(noise.std() - 0.05) < 0.003
+    assert not torch.equal(data.train_clean[0], data.train_clean[1])
+    again = make_dataset(config, "LunarLander-v3", [1])
+    assert torch.equal(again.train_clean[0], data.train_clean[1])
+
+
+def test_pretraining_beats_an_untrained_autoencoder_and_keeps_best_weights() -> None:
+    config = AEConfig(
+        latent_dim=8, max_steps=1500, eval_every=50, dataset_size=4000, validation_size=500
+    )
+    result = pretrain(config, "LunarLander-v3", 8, [0, 1])
+    for k in range(2):
+        untrained, best = result.val_loss[k][0], min(result.val_loss[k])
+        assert best < 0.05 * untrained
+        assert result.val_loss[k][result.eval_steps[k].index(result.best_step[k])] == best
+    # The returned weights are the best ones: recomputing the validation loss gives the best.
+    data = make_dataset(config, "LunarLander-v3", [0, 1])
+    with torch.no_grad():
+        val = Autoencoder(8, 64, 8).loss(result.layers, data.val_clean, data.val_noisy, 1e-4)
+    for k in range(2):
+        assert float(val[k]) == pytest.approx(min(result.val_loss[k]), rel=1e-5)
+
+
+def test_early_stopping_stops_each_agent() -> None:
+    config = AEConfig(
+        latent_dim=2,
+        lr=3e-2,  # a large step makes the validation loss stall quickly
+        patience=100,
+        eval_every=10,
+        max_steps=20_000,
+        dataset_size=1000,
+        validation_size=200,
+    )
+    result = pretrain(config, "LunarLander-v3", 8, [0, 1, 2])
+    for k in range(3):
+        assert result.steps[k] < config.max_steps
+        assert result.steps[k] - result.best_step[k] >= config.patience
+        assert result.steps[k] - result.best_step[k] < config.patience + config.eval_every

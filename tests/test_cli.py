@@ -1,0 +1,74 @@
+"""The CLI as a user runs it: a real subprocess, real files, exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TINY = """\
+seeds: 2
+ae: {latent_dim: 2, max_steps: 100, dataset_size: 500, validation_size: 100}
+budget: {episodes: 4}
+metrics: {window: 2, eval_episodes: 1}
+"""
+
+
+def aesweep(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "aesweep.cli", *args]
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=300)
+
+
+def test_trial_end_to_end_with_baseline(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(TINY)
+    proc = aesweep("trial", "t.yaml", "--out", "out", "--baseline", "--episodes", "3", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "out" / "result.json").read_text())
+    assert result["config"]["budget"]["episodes"] == 3  # the override is in the resolved config
+    assert [len(r) for r in result["per_seed"]["returns"]] == [3, 3]
+    for key in ("config", "arm", "seeds", "per_seed", "aggregate", "ae", "timing", "baseline"):
+        assert key in result
+    assert set(result["gain"]) == {"per_seed", "aggregate", "probability_of_improvement"}
+    assert "episodes_to_threshold" in proc.stdout and "gain" in proc.stdout
+    assert "agent-steps/s" in proc.stderr  # the progress bar
+
+    # Nothing a user finished is lost: a second run into the same folder is refused.
+    again = aesweep("trial", "t.yaml", "--out", "out", cwd=tmp_path)
+    assert again.returncode == 2 and "exists; pass --force" in again.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("ae: {latent_dim: 0}\n", "ae.latent_dim: must be >= 1, got 0"),
+        ("budget: {episodes: -3}\n", "budget.episodes: must be >= 1, got -3"),
+        ("dqn: {gama: 0.9}\n", "dqn.gama: unknown key (did you mean 'gamma'?)"),
+        ("[1, 2]\n", "top level must be a mapping"),
+    ],
+)
+def test_bad_config_exits_2_with_one_line(tmp_path: Path, text: str, message: str) -> None:
+    (tmp_path / "bad.yaml").write_text(text)
+    for command in (["trial", "bad.yaml", "--out", "out"], ["validate", "bad.yaml"]):
+        proc = aesweep(*command, cwd=tmp_path)
+        assert proc.returncode == 2
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], proc.stderr
+        assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_override_names_the_flag(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(TINY)
+    proc = aesweep("trial", "t.yaml", "--out", "out", "--seeds", "0", cwd=tmp_path)
+    assert proc.returncode == 2 and "--seeds: must be >= 1, got 0" in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_validate_prints_the_resolved_config(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(TINY)
+    proc = aesweep("validate", "t.yaml", cwd=tmp_path)
+    assert proc.returncode == 0
+    assert "latent_dim: 2" in proc.stdout and "hidden_dim: 64" in proc.stdout

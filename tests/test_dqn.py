@@ -1,0 +1,89 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from aesweep.config import TrialConfig
+from aesweep.dqn import train_dqn
+from aesweep.nets import StackedMLP
+
+
+def corridor_config(**overrides: object) -> TrialConfig:
+    base = {
+        "seeds": 3,
+        "arm": "baseline",
+        "scenario": {"env_id": "aesweep-test/Corridor-v0", "obs_noise_std": 0.0},
+        "dqn": {"eps_decay": 0.95, "lr": 1e-3, "tau": 0.01, "buffer_size": 5000},
+        "budget": {"episodes": 150},
+        "metrics": {"window": 20, "threshold": 0.9, "eval_episodes": 3},
+    }
+    config = TrialConfig.from_dict(base)
+    return config.with_overrides(overrides) if overrides else config
+
+
+def test_dqn_learns_a_tiny_task() -> None:
+    """Catches a broken update in seconds: every agent must walk the corridor greedily."""
+    run = train_dqn(corridor_config())
+    optimal = 1 - 0.01 * 4
+    for k in range(3):
+        assert len(run.returns[k]) == 150
+        assert np.mean(run.returns[k][-20:]) > 0.85
+        # Greedy and optimal on held-out episodes; an untrained greedy policy walks right
+        # in all five cells with probability about 4^-5.
+        np.testing.assert_allclose(run.eval_returns[k], [optimal] * 3, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "expected"),
+    [
+        # Reward 1 forever, cut by a 5-step time limit: bootstrap through it, Q -> 1/(1-γ).
+        # (Treating truncation as termination would give 1/(1-0.8γ) = 1.67.)
+        ("aesweep-test/Endless-v0", 2.0),
+        # Reward 1, terminated after 5 steps: a fifth of the targets do not bootstrap.
+        # (Bootstrapping through termination would give 2.)
+        ("aesweep-test/Cliff-v0", 1 / (1 - 0.8 * 0.5)),
+    ],
+)
+def test_bootstraps_through_truncation_not_termination(env_id: str, expected: float) -> None:
+    config = TrialConfig.from_dict(
+        {
+            "seeds": 2,
+            "arm": "baseline",
+            "scenario": {"env_id": env_id, "obs_noise_std": 0.0},
+            "dqn": {"gamma": 0.5, "lr": 3e-3, "tau": 0.05, "batch_size": 32, "learn_every": 1},
+            "budget": {"episodes": 300},
+            "metrics": {"eval_episodes": 0},
+        }
+    )
+    run = train_dqn(config)
+    q = StackedMLP.forward(run.q_layers, torch.zeros(2, 1, 2))
+    torch.testing.assert_close(q, torch.full_like(q, expected), atol=0.06, rtol=0)
+
+
+def test_same_seed_same_result_different_seed_different_result() -> None:
+    config = corridor_config(**{"budget.episodes": 30, "seeds": 2})
+    a, b = train_dqn(config), train_dqn(config)
+    assert a.returns == b.returns and a.losses == b.losses
+    assert all(torch.equal(x, y) for x, y in zip(a.q_layers, b.q_layers, strict=True))
+    c = train_dqn(config.with_overrides({"seed": 5}))
+    assert c.returns != a.returns
+    # Within a trial, agents differ too (the PureJaxRL seeding bug made them identical).
+    assert a.returns[0] != a.returns[1]
+
+
+def test_agent_results_do_not_depend_on_batch_size() -> None:
+    config = corridor_config(**{"budget.episodes": 20, "seeds": 3, "dqn.learn_every": 2})
+    batched = train_dqn(config)
+    alone = train_dqn(config.with_overrides({"seed": 2, "seeds": 1}))
+    assert alone.returns[0] == batched.returns[2]
+    assert alone.episode_steps[0] == batched.episode_steps[2]
+
+
+def test_env_step_cap_drops_the_unfinished_episode() -> None:
+    config = corridor_config(**{"budget.max_env_steps": 100, "seeds": 2})
+    run = train_dqn(config)
+    for k in range(2):
+        assert run.env_steps[k] == 100
+        assert sum(run.episode_steps[k]) <= 100
+        assert len(run.returns[k]) == len(run.episode_steps[k]) == len(run.losses[k])

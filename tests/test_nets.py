@@ -1,0 +1,64 @@
+from __future__ import annotations
+
+import torch
+
+from aesweep.nets import StackedAdam, StackedMLP, soft_update
+
+
+def gens(k: int) -> list[torch.Generator]:
+    return [torch.Generator().manual_seed(100 + i) for i in range(k)]
+
+
+def test_forward_matches_per_agent_linear_layers() -> None:
+    mlp = StackedMLP((5, 7, 3))
+    layers = mlp.init(gens(3))
+    x = torch.randn(3, 4, 5)
+    out = mlp.forward(layers, x)
+    for k in range(3):
+        lin1 = torch.nn.Linear(5, 7)
+        lin2 = torch.nn.Linear(7, 3)
+        with torch.no_grad():
+            lin1.weight.copy_(layers[0][k].T)
+            lin1.bias.copy_(layers[1][k, 0])
+            lin2.weight.copy_(layers[2][k].T)
+            lin2.bias.copy_(layers[3][k, 0])
+        ref = lin2(torch.relu(lin1(x[k])))
+        torch.testing.assert_close(out[k], ref)
+
+
+def test_init_is_per_agent_and_reproducible() -> None:
+    mlp = StackedMLP((8, 64, 4))
+    a, b = mlp.init(gens(2)), mlp.init(gens(2))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not torch.equal(a[0][0], a[0][1])
+    bound = 1 / 8**0.5
+    assert a[0].abs().max() <= bound and a[0].abs().max() > 0.9 * bound
+
+
+def test_stacked_adam_equals_torch_adam_per_agent_with_mask() -> None:
+    mlp = StackedMLP((3, 5, 2))
+    layers = mlp.init(gens(3), requires_grad=True)
+    refs = [[t[k].detach().clone().requires_grad_(True) for t in layers] for k in range(3)]
+    ref_opts = [torch.optim.Adam(r, lr=0.01) for r in refs]
+    adam = StackedAdam(layers, 0.01)
+    x = torch.randn(3, 7, 3)
+    for it in range(6):
+        active = torch.tensor([True, it < 3, True])  # agent 1 stops after 3 steps
+        loss = mlp.forward(layers, x).pow(2).mean((1, 2))
+        adam.step((loss * active).sum(), active)
+        for k in range(3):
+            if active[k]:
+                out = mlp.forward([t.unsqueeze(0) for t in refs[k]], x[k : k + 1]).pow(2).mean()
+                ref_opts[k].zero_grad()
+                out.backward()
+                ref_opts[k].step()
+    for k in range(3):
+        for i in range(4):
+            torch.testing.assert_close(layers[i][k], refs[k][i], atol=1e-6, rtol=1e-5)
+
+
+def test_soft_update() -> None:
+    target = [torch.zeros(2, 3)]
+    online = [torch.ones(2, 3)]
+    soft_update(target, online, 0.25)
+    torch.testing.assert_close(target[0], torch.full((2, 3), 0.25))
