@@ -7,15 +7,13 @@ started or written), 1 runtime failure (a short reason).
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
 from aesweep.config import ConfigError, TrialConfig, load_trial_config
+from aesweep.jsonio import write_json_atomic
 
 
 class UsageError(Exception):
@@ -25,31 +23,6 @@ class UsageError(Exception):
 def _fail(code: int, message: str) -> NoReturn:
     print(f"aesweep: error: {message}", file=sys.stderr)
     raise SystemExit(code)
-
-
-def json_safe(value: Any) -> Any:
-    """NaN and infinities become null: JSON has no spelling for them."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    return value
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write via a temporary file and rename, so a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(json_safe(data), f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def check_writable_dir(path: Path, flag: str) -> None:
@@ -189,9 +162,185 @@ def cmd_trial(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     import yaml
 
-    config = load_trial_config(args.config)
-    print(yaml.safe_dump(config.to_dict(), sort_keys=False).rstrip())
-    print(f"{args.config}: valid trial config")
+    from aesweep.space import is_sweep_file, load_sweep_spec
+    from aesweep.yamlio import load_yaml_mapping
+
+    data = load_yaml_mapping(args.config, error=ConfigError)
+    if is_sweep_file(data):
+        spec = load_sweep_spec(args.config)
+        print(yaml.safe_dump(spec.to_dict(), sort_keys=False).rstrip())
+        total = spec.num_samples * len(spec.scenarios)
+        print(f"{args.config}: valid sweep spec ({total} trials)")
+    else:
+        config = load_trial_config(args.config)
+        print(yaml.safe_dump(config.to_dict(), sort_keys=False).rstrip())
+        print(f"{args.config}: valid trial config")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# aesweep run / resume / status / export
+
+
+def enable_token_auth() -> None:
+    """Send Ray's token when joining a cluster.
+
+    A cluster started by `ray start` has token authentication on, but a joining client
+    only sends its token (~/.ray/auth_token or RAY_AUTH_TOKEN) in token mode, and Ray
+    reads the mode when it is imported. A token-mode client joins a cluster with
+    authentication off just as well.
+    """
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
+
+
+def _experiment_dir(path: str) -> Path:
+    exp_dir = Path(path)
+    if not (exp_dir / "spec.yaml").exists():
+        raise UsageError(f"{exp_dir}: not a sweep folder (no spec.yaml); give DIR/NAME")
+    return exp_dir
+
+
+def _print_best(summary: dict[str, Any], exp_dir: Path) -> None:
+    best = summary["best"]
+    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
+    print(f"{summary['num_trials']} trials ({counts})")
+    if best is None:
+        print("no trial finished with an objective value")
+        return
+    gain = best.get("gain")
+    gain_text = ""
+    if gain and gain.get("iqm") is not None:
+        ci = gain.get("ci95")
+        ci_text = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
+        gain_text = (
+            f"; gain over baseline {gain['iqm']:.2f}{ci_text}, "
+            f"P(improvement) {gain['probability_of_improvement']:.2f}"
+        )
+    objective = summary["objective"][0]["metric"]
+    value = best["metrics"].get(objective)
+    print(f"best trial {best['trial_id']}: {best['params']}")
+    print(f"  {objective} (IQM over seeds) = {value}{gain_text}")
+    print(f"wrote {exp_dir / 'summary.json'} and {exp_dir / 'best.yaml'}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from aesweep.space import check_name, sweep_spec_from_dict
+    from aesweep.yamlio import load_yaml_mapping
+
+    data = load_yaml_mapping(args.space, error=ConfigError)
+    if args.name is not None:
+        data["name"] = check_name(args.name, "--name")
+    search = dict(data.get("search") or {})
+    if args.num_samples is not None:
+        search["num_samples"] = args.num_samples
+    if args.max_concurrent is not None:
+        search["max_concurrent"] = args.max_concurrent
+    if search:
+        data["search"] = search
+    spec = sweep_spec_from_dict(data, Path(args.space).stem)
+    storage = Path(args.storage_path).absolute()
+    check_writable_dir(storage, "--storage-path")
+    exp_dir = storage / spec.name
+    if (exp_dir / "spec.yaml").exists():
+        raise UsageError(
+            f"{exp_dir} already holds a sweep: `aesweep resume {exp_dir}` continues it, "
+            "or choose another --name"
+        )
+    if args.dashboard_host != "127.0.0.1":
+        print(
+            f"aesweep: warning: the Ray dashboard will listen on {args.dashboard_host}; anyone "
+            "who can reach it and has the token can run code on this machine",
+            file=sys.stderr,
+        )
+
+    enable_token_auth()
+    from aesweep import sweep
+
+    info = sweep.connect(args.address, args.dashboard_host)
+    print(sweep.dashboard_help(info["dashboard_url"]), flush=True)
+    exp_dir = sweep.start_sweep(data, spec, storage, print)
+    print(f"experiment folder: {exp_dir}", flush=True)
+    print(f"optuna-dashboard {exp_dir / 'optuna.journal'}   # the Optuna studies", flush=True)
+    summary = sweep.run_experiment(exp_dir, print)
+    _print_best(summary, exp_dir)
+    return 0
+
+
+def cmd_resume(args: argparse.Namespace) -> int:
+    exp_dir = _experiment_dir(args.experiment).absolute()
+    enable_token_auth()
+    from aesweep import sweep
+
+    spec = sweep.load_experiment_spec(exp_dir)
+    finished = all(sweep.scenario_finished(spec, exp_dir, i) for i in range(len(spec.scenarios)))
+    if finished and (exp_dir / "summary.json").exists():
+        print(f"{exp_dir}: the sweep already finished; nothing to resume")
+        return 0
+    info = sweep.connect(args.address)
+    print(sweep.dashboard_help(info["dashboard_url"]), flush=True)
+    summary = sweep.run_experiment(exp_dir, print)
+    _print_best(summary, exp_dir)
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    exp_dir = _experiment_dir(args.experiment)
+    from aesweep import sweep
+
+    summary = sweep.summarize(exp_dir)
+    objective = summary["objective"][0]["metric"]
+    header = f"{'trial':<22}{'status':<12}{'episodes':>9}{objective:>24}{'gain':>8}  params"
+    print(header)
+    for t in summary["trials"]:
+        value = t["metrics"].get(objective)
+        gain = (t.get("gain") or {}).get("iqm")
+        params = ", ".join(f"{k}={_short(v)}" for k, v in t["params"].items())
+        print(
+            f"{t['trial_id']:<22}{t['status']:<12}{t['episodes'] or 0:>9}"
+            f"{_short(value):>24}{_short(gain):>8}  {params}"
+        )
+    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
+    print(f"{summary['num_trials']} trials ({counts})")
+    return 0
+
+
+def _short(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    import json
+
+    import yaml
+
+    exp_dir = _experiment_dir(args.experiment)
+    from aesweep import sweep
+
+    spec = sweep.load_experiment_spec(exp_dir)
+    summary = sweep.summarize(exp_dir)
+    ranked = sweep.ranked_trials(spec, summary["trials"])[: args.top]
+    if not ranked:
+        raise UsageError(f"{exp_dir}: no finished trial to export yet")
+    configs = [t["trial_config"] for t in ranked]
+    if args.format == "json":
+        text = json.dumps(configs[0] if args.top == 1 else configs, indent=1) + "\n"
+    elif args.top == 1:
+        text = f"# {ranked[0]['trial_id']} of sweep {spec.name!r}\n" + yaml.safe_dump(
+            configs[0], sort_keys=False
+        )
+    else:
+        text = yaml.safe_dump_all(configs, sort_keys=False)
+    if args.out:
+        from aesweep.jsonio import write_text_atomic
+
+        write_text_atomic(Path(args.out), text)
+        print(f"wrote {len(configs)} config(s) to {args.out}")
+    else:
+        sys.stdout.write(text)
     return 0
 
 
@@ -217,21 +366,61 @@ def build_parser() -> argparse.ArgumentParser:
     trial.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     trial.set_defaults(func=cmd_trial)
 
-    validate = sub.add_parser("validate", help="check a config file and print it resolved")
-    validate.add_argument("config", help="trial config YAML")
+    validate = sub.add_parser("validate", help="check a trial config or sweep spec, print it")
+    validate.add_argument("config", help="trial config or sweep spec YAML")
     validate.set_defaults(func=cmd_validate)
+
+    run = sub.add_parser("run", help="run a sweep on Ray Tune with Optuna")
+    run.add_argument("space", help="sweep spec YAML (a trial config plus space, search, ...)")
+    run.add_argument("--storage-path", default="aesweep_results", help="results folder")
+    run.add_argument("--name", help="experiment name (default: the spec's name or file name)")
+    run.add_argument("--address", help="join this Ray cluster instead of starting one")
+    run.add_argument("--num-samples", type=int, help="override search.num_samples")
+    run.add_argument("--max-concurrent", type=int, help="override search.max_concurrent")
+    run.add_argument(
+        "--dashboard-host",
+        default="127.0.0.1",
+        help="where the local Ray dashboard listens (default 127.0.0.1; others warn)",
+    )
+    run.set_defaults(func=cmd_run)
+
+    resume = sub.add_parser("resume", help="continue an interrupted sweep")
+    resume.add_argument("experiment", help="DIR/NAME of the sweep")
+    resume.add_argument("--address", help="join this Ray cluster instead of starting one")
+    resume.set_defaults(func=cmd_resume)
+
+    status = sub.add_parser("status", help="a table of a sweep's trials (also while it runs)")
+    status.add_argument("experiment", help="DIR/NAME of the sweep")
+    status.set_defaults(func=cmd_status)
+
+    export = sub.add_parser("export", help="the best (or top N) configs as trial configs")
+    export.add_argument("experiment", help="DIR/NAME of the sweep")
+    export.add_argument("--out", help="file to write (default: standard output)")
+    export.add_argument("--format", choices=("yaml", "json"), default="yaml")
+    export.add_argument("--top", type=int, default=1, help="how many configs (default 1)")
+    export.set_defaults(func=cmd_export)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    for flag in ("seeds", "episodes", "threads", "num_samples", "max_concurrent", "top"):
+        value = getattr(args, flag, None)
+        if value is not None and value < 1:
+            _fail(2, f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
     try:
         return int(args.func(args))
     except (ConfigError, UsageError) as err:
         _fail(2, str(err))
+    except OSError as err:  # a full disk, an unwritable folder: say which file
+        _fail(1, f"{err.strerror or err}: {err.filename}" if err.filename else str(err))
     except KeyboardInterrupt:
         _fail(130, "interrupted")
-    except Exception as err:  # a runtime failure: a short reason, no traceback
+    except Exception as err:
+        if type(err).__name__ == "SweepInterrupted":
+            _fail(130, str(err))
+        if type(err).__name__ == "SweepError":
+            _fail(1, str(err))
         if os.environ.get("AESWEEP_DEBUG"):
             raise
         _fail(1, f"{type(err).__name__}: {err}")

@@ -1,0 +1,409 @@
+"""The sweep spec: a trial config (the fixed part) plus what to search and how.
+
+A ``space.yaml`` is a trial config with these extra top-level keys::
+
+    name: optuna-latent            # experiment name (default: the file name)
+    space:                         # dotted paths into the trial config
+      ae.latent_dim: {type: int, low: 1, high: 16}
+      ae.contractive_lambda: {type: float, low: 1.0e-6, high: 0.1, log: true}
+      ae.bounds: {type: choice, values: [env, paper]}
+      # or {type: grid, values: [2, 4, 12]}: every value is run (all params must be grid)
+    search: {sampler: tpe, num_samples: 20, max_concurrent: 2, seed: 0}
+    objective: {metric: episodes_to_threshold, mode: min}    # or a list (nsga2)
+    scheduler: {type: asha, metric: auc, mode: max, grace_period: 100,
+                max_t: 1000, reduction_factor: 2}
+    resources: {cpus_per_trial: 1}
+    scenarios: [0.01, 0.05]        # σ_env values: one sub-sweep each, never searched
+    baseline: true                 # the paired baseline per scenario
+    report_every: 10               # episodes between reports to Tune
+"""
+
+from __future__ import annotations
+
+import difflib
+import itertools
+import math
+import re
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Literal
+
+from aesweep.config import (
+    ConfigError,
+    TrialConfig,
+    _rules,
+    at_least,
+    build,
+    greater_than,
+    set_dotted,
+)
+from aesweep.yamlio import load_yaml_mapping
+
+# Objective metrics a trial reports (IQM across its seeds), and which way is better.
+OBJECTIVE_METRICS = {
+    "episodes_to_threshold": "min",
+    "steps_to_threshold": "min",
+    "auc": "max",
+    "final_return": "max",
+    "eval_return": "max",
+    "gain": "max",
+    "probability_of_improvement": "max",
+}
+# Metrics reported while a trial runs, for schedulers.
+RUNNING_METRICS = {"auc": "max", "moving_avg": "max", "episodes_to_threshold": "min"}
+SAMPLERS = ("tpe", "random", "cmaes", "gp", "qmc", "nsga2", "grid")
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
+
+# Paths that may not be searched, and why.
+_NOT_SEARCHABLE = {
+    "scenario.obs_noise_std": (
+        "σ_env is the task's difficulty, not a hyperparameter: an optimiser would pick the "
+        "easiest task. List the values under 'scenarios' to compare them"
+    ),
+    "scenario.env_id": "the environment is the task; run one sweep per environment",
+    "arm": "a sweep searches the ae arm; the baseline runs beside it ('baseline: true')",
+    "seed": "seeds pair each trial with its baseline; set 'seed' in the fixed part",
+    "seeds": "the number of seeds is fixed per sweep so trials are comparable",
+}
+# With a paired baseline, these must be the same for every trial (the baseline's key).
+_BASELINE_KEY_PREFIXES = ("dqn.", "budget.", "metrics.")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One searched value at a dotted path of the trial config."""
+
+    path: str
+    type: Literal["int", "float", "choice", "grid"]
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    values: tuple[Any, ...] = ()
+
+    def describe(self) -> str:
+        if self.type in ("choice", "grid"):
+            return f"{self.type} {list(self.values)}"
+        scale = ", log" if self.log else ""
+        return f"{self.type} [{self.low:g}, {self.high:g}{scale}]"
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    sampler: Literal["tpe", "random", "cmaes", "gp", "qmc", "nsga2", "grid"] = "tpe"
+    num_samples: int = field(default=10, metadata=_rules(at_least(1)))
+    max_concurrent: int = field(default=2, metadata=_rules(at_least(1)))
+    seed: int = field(default=0, metadata=_rules(at_least(0)))
+
+
+@dataclass(frozen=True)
+class Objective:
+    metric: str
+    mode: Literal["min", "max"]
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    type: Literal["none", "asha"] = "none"
+    metric: str = "auc"
+    mode: Literal["min", "max"] = "max"
+    grace_period: int = field(default=100, metadata=_rules(at_least(1)))
+    max_t: int | None = field(default=None, metadata=_rules(at_least(1)))
+    reduction_factor: float = field(default=2.0, metadata=_rules(greater_than(1.0)))
+
+
+@dataclass(frozen=True)
+class ResourcesConfig:
+    cpus_per_trial: float = field(default=1.0, metadata=_rules(greater_than(0.0)))
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: the fixed trial config plus the search around it."""
+
+    name: str
+    trial: TrialConfig
+    space: tuple[ParamSpec, ...]
+    search: SearchConfig
+    objectives: tuple[Objective, ...]
+    scheduler: SchedulerConfig
+    resources: ResourcesConfig
+    scenarios: tuple[float, ...]
+    baseline: bool
+    report_every: int
+
+    @property
+    def is_grid(self) -> bool:
+        return bool(self.space) and all(p.type == "grid" for p in self.space)
+
+    @property
+    def grid_size(self) -> int:
+        return math.prod(len(p.values) for p in self.space) if self.is_grid else 0
+
+    @property
+    def num_samples(self) -> int:
+        """Trials per scenario: the grid's size for a grid, else ``search.num_samples``."""
+        return self.grid_size if self.is_grid else self.search.num_samples
+
+    def scenario_trial(self, obs_noise_std: float) -> TrialConfig:
+        """The fixed trial config of one scenario."""
+        return self.trial.with_overrides({"scenario.obs_noise_std": obs_noise_std})
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved spec, for ``aesweep validate`` and the experiment folder."""
+        return {
+            "name": self.name,
+            "trial": self.trial.to_dict(),
+            "space": {p.path: p.describe() for p in self.space},
+            "search": {
+                "sampler": "grid" if self.is_grid else self.search.sampler,
+                "num_samples": self.num_samples,
+                "max_concurrent": self.search.max_concurrent,
+                "seed": self.search.seed,
+            },
+            "objective": [{"metric": o.metric, "mode": o.mode} for o in self.objectives],
+            "scheduler": self.scheduler.__dict__,
+            "resources": self.resources.__dict__,
+            "scenarios": list(self.scenarios),
+            "baseline": self.baseline,
+            "report_every": self.report_every,
+        }
+
+
+SWEEP_KEYS = (
+    "name",
+    "space",
+    "search",
+    "objective",
+    "scheduler",
+    "resources",
+    "scenarios",
+    "baseline",
+    "report_every",
+)
+
+
+def check_name(name: str, where: str) -> str:
+    """Experiment names become folder names: no separators, no '..', no absolute paths."""
+    if not isinstance(name, str) or not NAME_PATTERN.match(name) or ".." in name:
+        raise ConfigError(
+            where,
+            f"invalid experiment name {name!r}: use letters, digits, '_', '-', '.' "
+            "(no path separators, no '..')",
+        )
+    return name
+
+
+def _trial_field_paths() -> set[str]:
+    paths: set[str] = set()
+    for key, value in TrialConfig().to_dict().items():
+        if isinstance(value, dict):
+            paths.update(f"{key}.{sub}" for sub in value)
+        else:
+            paths.add(key)
+    return paths
+
+
+def _parse_param(path: str, raw: Any, trial: TrialConfig) -> ParamSpec:
+    where = f"space.{path}"
+    known = _trial_field_paths()
+    if path not in known:
+        close = difflib.get_close_matches(path, sorted(known), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(where, f"not a field of the trial config{hint}")
+    if path in _NOT_SEARCHABLE:
+        raise ConfigError(where, f"cannot be searched: {_NOT_SEARCHABLE[path]}")
+    if not isinstance(raw, dict):
+        raise ConfigError(where, f"must be a mapping with a 'type', got {raw!r}")
+    allowed = {"type", "low", "high", "log", "values"}
+    for key in raw:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), sorted(allowed), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"{where}.{key}", f"unknown key{hint}")
+    kind = raw.get("type")
+    if kind not in ("int", "float", "choice", "grid"):
+        raise ConfigError(f"{where}.type", f"must be int, float, choice or grid, got {kind!r}")
+    if kind in ("choice", "grid"):
+        values = raw.get("values")
+        if not isinstance(values, list) or not values:
+            raise ConfigError(f"{where}.values", "must be a non-empty list")
+        for i, value in enumerate(values):
+            _check_trial_value(trial, path, value, f"{where}.values[{i}]")
+        if len({repr(v) for v in values}) != len(values):
+            raise ConfigError(f"{where}.values", "has duplicate values")
+        return ParamSpec(path, kind, values=tuple(values))
+    for key in ("low", "high"):
+        if key not in raw:
+            raise ConfigError(f"{where}.{key}", "is required for a range")
+        value = raw[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}.{key}", f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}.{key}", f"must be a finite number, got {value!r}")
+        if kind == "int" and not float(value).is_integer():
+            raise ConfigError(f"{where}.{key}", f"must be an integer, got {value!r}")
+    low, high = raw["low"], raw["high"]
+    log = raw.get("log", False)
+    if not isinstance(log, bool):
+        raise ConfigError(f"{where}.log", f"must be true or false, got {log!r}")
+    if low >= high:
+        raise ConfigError(where, f"low must be < high, got low={low!r}, high={high!r}")
+    if log and low <= 0:
+        raise ConfigError(f"{where}.low", f"a log range needs low > 0, got {low!r}")
+    for key, value in (("low", low), ("high", high)):
+        _check_trial_value(trial, path, int(value) if kind == "int" else value, f"{where}.{key}")
+    return ParamSpec(path, kind, low=low, high=high, log=log)
+
+
+def _check_trial_value(trial: TrialConfig, path: str, value: Any, where: str) -> None:
+    """A searched value must make a valid trial config; the error names the space entry."""
+    data = trial.to_dict()
+    set_dotted(data, path, value)
+    try:
+        TrialConfig.from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(where, err.message) from None
+
+
+def _parse_objectives(raw: Any) -> tuple[Objective, ...]:
+    if raw is None:
+        return (Objective("episodes_to_threshold", "min"),)
+    items = raw if isinstance(raw, list) else [raw]
+    if not items:
+        raise ConfigError("objective", "must not be an empty list")
+    out = []
+    for i, item in enumerate(items):
+        where = f"objective[{i}]" if isinstance(raw, list) else "objective"
+        if isinstance(item, str):
+            item = {"metric": item}
+        if not isinstance(item, dict):
+            raise ConfigError(where, f"must be a mapping with 'metric' (and 'mode'), got {item!r}")
+        unknown = set(item) - {"metric", "mode"}
+        if unknown:
+            raise ConfigError(f"{where}.{sorted(unknown)[0]}", "unknown key; allowed: metric, mode")
+        metric = item.get("metric")
+        if metric not in OBJECTIVE_METRICS:
+            close = difflib.get_close_matches(str(metric), list(OBJECTIVE_METRICS), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(
+                f"{where}.metric",
+                f"unknown metric {metric!r}{hint}; one of {', '.join(OBJECTIVE_METRICS)}",
+            )
+        mode = item.get("mode", OBJECTIVE_METRICS[metric])
+        if mode not in ("min", "max"):
+            raise ConfigError(f"{where}.mode", f"must be 'min' or 'max', got {mode!r}")
+        out.append(Objective(metric, mode))
+    return tuple(out)
+
+
+def load_sweep_spec(path: str | Path) -> SweepSpec:
+    """Load and validate a sweep spec file. Raises ConfigError (one line, with the path)."""
+    data = load_yaml_mapping(path, error=ConfigError)
+    default_name = Path(path).stem
+    return sweep_spec_from_dict(data, default_name)
+
+
+def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
+    trial_keys = {f.name for f in fields(TrialConfig)}
+    for key in data:
+        if key not in trial_keys and key not in SWEEP_KEYS:
+            allowed = sorted(trial_keys | set(SWEEP_KEYS))
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(str(key), f"unknown key{hint}")
+    trial = TrialConfig.from_dict({k: v for k, v in data.items() if k in trial_keys})
+    if trial.arm != "ae":
+        raise ConfigError("arm", "a sweep searches the ae arm; the baseline runs beside it")
+    name = check_name(data.get("name", default_name), "name")
+
+    raw_space = data.get("space") or {}
+    if not isinstance(raw_space, dict):
+        raise ConfigError("space", f"must be a mapping of dotted paths, got {raw_space!r}")
+    space = tuple(_parse_param(str(p), raw, trial) for p, raw in raw_space.items())
+    if any(p.type == "grid" for p in space) and not all(p.type == "grid" for p in space):
+        bad = next(p for p in space if p.type != "grid")
+        raise ConfigError(
+            f"space.{bad.path}", "cannot mix a grid with sampled values: make every entry a grid"
+        )
+
+    search = build(SearchConfig, data.get("search"), "search")
+    objectives = _parse_objectives(data.get("objective"))
+    if len(objectives) > 1 and search.sampler not in ("nsga2", "random", "qmc", "tpe", "gp"):
+        raise ConfigError(
+            "search.sampler", f"{search.sampler!r} cannot optimise several objectives"
+        )
+    if search.sampler == "grid" and space and not all(p.type == "grid" for p in space):
+        raise ConfigError("search.sampler", "'grid' needs every space entry to be a grid")
+    scheduler = build(SchedulerConfig, data.get("scheduler"), "scheduler")
+    if scheduler.type == "asha" and scheduler.metric not in RUNNING_METRICS:
+        raise ConfigError(
+            "scheduler.metric",
+            f"must be a running metric: one of {', '.join(RUNNING_METRICS)}, "
+            f"got {scheduler.metric!r}",
+        )
+    if scheduler.type == "asha" and (scheduler.max_t or 0) > trial.budget.episodes:
+        raise ConfigError(
+            "scheduler.max_t", f"must be <= budget.episodes ({trial.budget.episodes})"
+        )
+    if scheduler.type == "asha" and scheduler.grace_period > (
+        scheduler.max_t or trial.budget.episodes
+    ):
+        raise ConfigError("scheduler.grace_period", "must be <= max_t (or budget.episodes)")
+    resources = build(ResourcesConfig, data.get("resources"), "resources")
+
+    baseline = data.get("baseline", True)
+    if not isinstance(baseline, bool):
+        raise ConfigError("baseline", f"must be true or false, got {baseline!r}")
+    if baseline:
+        for p in space:
+            if p.path.startswith(_BASELINE_KEY_PREFIXES):
+                raise ConfigError(
+                    f"space.{p.path}",
+                    "cannot be searched with a paired baseline: the baseline must share the "
+                    "DQN settings, budget and metrics of every trial (set 'baseline: false')",
+                )
+    if any(o.metric in ("gain", "probability_of_improvement") for o in objectives) and not baseline:
+        raise ConfigError("objective", "gain and probability_of_improvement need 'baseline: true'")
+
+    raw_scenarios = data.get("scenarios")
+    if raw_scenarios is None:
+        scenarios: tuple[float, ...] = (trial.scenario.obs_noise_std,)
+    else:
+        if not isinstance(raw_scenarios, list) or not raw_scenarios:
+            raise ConfigError("scenarios", "must be a non-empty list of obs_noise_std values")
+        for i, value in enumerate(raw_scenarios):
+            _check_trial_value(trial, "scenario.obs_noise_std", value, f"scenarios[{i}]")
+        scenarios = tuple(float(v) for v in raw_scenarios)
+        if len(set(scenarios)) != len(scenarios):
+            raise ConfigError("scenarios", "has duplicate values")
+
+    report_every = data.get("report_every", 10)
+    if isinstance(report_every, bool) or not isinstance(report_every, int) or report_every < 1:
+        raise ConfigError("report_every", f"must be an integer >= 1, got {report_every!r}")
+
+    return SweepSpec(
+        name=name,
+        trial=trial,
+        space=space,
+        search=search,
+        objectives=objectives,
+        scheduler=scheduler,
+        resources=resources,
+        scenarios=scenarios,
+        baseline=baseline,
+        report_every=report_every,
+    )
+
+
+def grid_points(spec: SweepSpec) -> list[dict[str, Any]]:
+    """Every combination of a grid space, in order."""
+    names = [p.path for p in spec.space]
+    return [
+        dict(zip(names, combo, strict=True))
+        for combo in itertools.product(*(p.values for p in spec.space))
+    ]
+
+
+def is_sweep_file(data: dict[str, Any]) -> bool:
+    """A file with any sweep-only key is a sweep spec; otherwise a trial config."""
+    return any(key in data for key in SWEEP_KEYS if key != "name")

@@ -1,0 +1,524 @@
+"""Sweeps on Ray Tune with Optuna: one Tuner per scenario, paired baselines, outputs.
+
+One of the two modules that import Ray (with ``trainable.py``). The experiment folder::
+
+    DIR/NAME/spec.yaml            the sweep spec as given (resume reloads it)
+    DIR/NAME/optuna.journal       the Optuna studies (one per scenario); optuna-dashboard
+    DIR/NAME/scenario-<i>/        Ray Tune's experiment for scenario i
+    DIR/NAME/summary.json         every trial, the best, baselines, gains
+    DIR/NAME/best.yaml            the best trial as a trial config for `aesweep trial`
+    DIR/baselines/<key>.json      baseline cache, shared by every sweep under DIR
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import optuna
+import ray
+from ray import tune
+from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
+from ray.tune.search import ConcurrencyLimiter
+from ray.tune.search.optuna import OptunaSearch
+
+import aesweep
+from aesweep.config import TrialConfig
+from aesweep.jsonio import write_json_atomic, write_yaml_atomic
+from aesweep.metrics import aggregate, gains, probability_of_improvement
+from aesweep.seeding import stream
+from aesweep.space import ParamSpec, SweepSpec, sweep_spec_from_dict
+from aesweep.trainable import RESULT_FILE, baseline_task, train_trial
+from aesweep.yamlio import load_yaml_mapping
+
+SPEC_FILE = "spec.yaml"
+JOURNAL_FILE = "optuna.journal"
+SUMMARY_FILE = "summary.json"
+BEST_FILE = "best.yaml"
+Printer = Callable[[str], None]
+
+
+class SweepError(RuntimeError):
+    """A sweep could not run or finish (a short reason for the user)."""
+
+
+class SweepInterrupted(SweepError):
+    """The sweep stopped before every trial finished (Ctrl-C); `aesweep resume` continues."""
+
+
+# ---------------------------------------------------------------------------
+# Ray
+
+
+def connect(address: str | None, dashboard_host: str = "127.0.0.1") -> dict[str, Any]:
+    """Start a local Ray instance (dashboard on ``dashboard_host``) or join ``address``."""
+    if ray.is_initialized():
+        return {"dashboard_url": None}
+    if address:
+        # See enable_token_auth: RAY_AUTH_MODE must be set before Ray is imported.
+        info = ray.init(address=address, log_to_driver=False)
+    else:
+        info = ray.init(include_dashboard=True, dashboard_host=dashboard_host, log_to_driver=False)
+    url = info.dashboard_url
+    return {"dashboard_url": f"http://{url}" if url else None}
+
+
+def dashboard_help(url: str | None) -> str:
+    if not url:
+        return "Ray dashboard: not available on this cluster connection"
+    return (
+        f"Ray dashboard: {url} (token authentication: get the token with `ray get-auth-token`, "
+        "or from ~/.ray/auth_token; send it as 'Authorization: Bearer <token>')"
+    )
+
+
+# ---------------------------------------------------------------------------
+# Baselines: computed once per key, cached on disk under the storage folder.
+
+
+def baseline_key(trial: TrialConfig) -> str:
+    """What a baseline depends on: scenario, DQN, budget, metrics, seeds, package version."""
+    data = trial.to_dict()
+    key = {
+        "scenario": data["scenario"],
+        "dqn": data["dqn"],
+        "budget": data["budget"],
+        "metrics": data["metrics"],
+        "seeds": trial.seed_list,
+        "version": aesweep.__version__,
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+    return digest[:20]
+
+
+@dataclass(frozen=True)
+class BaselineCache:
+    folder: Path
+
+    def path(self, key: str) -> Path:
+        return self.folder / f"{key}.json"
+
+    def get(self, key: str) -> dict[str, Any] | None:
+        path = self.path(key)
+        if not path.exists():
+            return None
+        return json.loads(path.read_text())
+
+    def put(self, key: str, result: dict[str, Any]) -> None:
+        write_json_atomic(self.path(key), result)
+
+
+# ---------------------------------------------------------------------------
+# Optuna and Tune set-up
+
+
+def _distribution(p: ParamSpec) -> optuna.distributions.BaseDistribution:
+    if p.type == "int":
+        return optuna.distributions.IntDistribution(int(p.low or 0), int(p.high or 0), log=p.log)
+    if p.type == "float":
+        return optuna.distributions.FloatDistribution(
+            float(p.low or 0), float(p.high or 0), log=p.log
+        )
+    return optuna.distributions.CategoricalDistribution(list(p.values))
+
+
+def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
+    s = optuna.samplers
+    if spec.is_grid:
+        return s.GridSampler({p.path: list(p.values) for p in spec.space}, seed=seed)
+    kind = spec.search.sampler
+    if kind == "tpe":
+        return s.TPESampler(seed=seed, multivariate=True)
+    if kind == "random":
+        return s.RandomSampler(seed=seed)
+    if kind == "cmaes":
+        return s.CmaEsSampler(seed=seed)
+    if kind == "gp":
+        return s.GPSampler(seed=seed)
+    if kind == "qmc":
+        return s.QMCSampler(seed=seed)
+    if kind == "nsga2":
+        return s.NSGAIISampler(seed=seed)
+    raise SweepError(f"unknown sampler {kind!r}")
+
+
+def journal_storage(exp_dir: Path) -> optuna.storages.BaseStorage:
+    """The Optuna storage object (not a URL: OptunaSearch needs the object)."""
+    from optuna.storages.journal import JournalFileBackend
+
+    return optuna.storages.JournalStorage(JournalFileBackend(str(exp_dir / JOURNAL_FILE)))
+
+
+def study_name(spec: SweepSpec, index: int) -> str:
+    return f"{spec.name}.scenario-{index}"
+
+
+def _scenario_dir(exp_dir: Path, index: int) -> Path:
+    return exp_dir / f"scenario-{index}"
+
+
+def _make_tuner_parts(
+    spec: SweepSpec, index: int, exp_dir: Path, baseline: dict[str, Any] | None
+) -> tuple[Any, tune.TuneConfig, tune.RunConfig]:
+    sigma = spec.scenarios[index]
+    base = spec.scenario_trial(sigma)
+    threads = max(1, int(spec.resources.cpus_per_trial))
+    trainable = tune.with_resources(
+        tune.with_parameters(
+            train_trial,
+            base_trial=base.to_dict(),
+            report_every=spec.report_every,
+            baseline=baseline,
+            threads=threads,
+        ),
+        {"cpu": spec.resources.cpus_per_trial},
+    )
+    metrics = [o.metric for o in spec.objectives]
+    modes: list[str] = [o.mode for o in spec.objectives]
+    single = len(metrics) == 1
+    searcher = OptunaSearch(
+        space={p.path: _distribution(p) for p in spec.space},
+        metric=metrics[0] if single else metrics,
+        mode=modes[0] if single else modes,
+        sampler=_sampler(spec, spec.search.seed + index),
+        study_name=study_name(spec, index),
+        storage=journal_storage(exp_dir),
+    )
+    limited = ConcurrencyLimiter(searcher, max_concurrent=spec.search.max_concurrent)
+    scheduler: Any = FIFOScheduler()
+    if spec.scheduler.type == "asha":
+        scheduler = ASHAScheduler(
+            time_attr="episodes",
+            metric=spec.scheduler.metric,
+            mode=spec.scheduler.mode,
+            max_t=spec.scheduler.max_t or base.budget.episodes,
+            grace_period=spec.scheduler.grace_period,
+            reduction_factor=spec.scheduler.reduction_factor,
+        )
+    tune_config = tune.TuneConfig(
+        search_alg=limited, scheduler=scheduler, num_samples=spec.num_samples
+    )
+    run_config = tune.RunConfig(
+        name=_scenario_dir(exp_dir, index).name,
+        storage_path=str(exp_dir),
+        checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+        failure_config=tune.FailureConfig(max_failures=2),
+        verbose=1,
+    )
+    return trainable, tune_config, run_config
+
+
+# ---------------------------------------------------------------------------
+# Running
+
+
+def _run_scenario(
+    spec: SweepSpec, index: int, exp_dir: Path, cache: BaselineCache, say: Printer
+) -> None:
+    sigma = spec.scenarios[index]
+    base = spec.scenario_trial(sigma)
+    scenario_dir = _scenario_dir(exp_dir, index)
+    meta_path = exp_dir / f"scenario-{index}.baseline.json"
+    key = baseline_key(base)
+    baseline = cache.get(key) if spec.baseline else None
+    if spec.baseline and not meta_path.exists():
+        write_json_atomic(meta_path, {"key": key, "cache_hit": baseline is not None})
+    say(
+        f"scenario {index}: obs_noise_std={sigma:g}, {spec.num_samples} trials"
+        + (f", baseline {key} ({'cached' if baseline else 'computing'})" if spec.baseline else "")
+    )
+    threads = max(1, int(spec.resources.cpus_per_trial))
+    baseline_ref = None
+    if spec.baseline and baseline is None:
+        baseline_ref = baseline_task.options(num_cpus=spec.resources.cpus_per_trial).remote(
+            base.to_dict(), threads
+        )
+        needs_baseline = {"gain", "probability_of_improvement"}
+        if any(o.metric in needs_baseline for o in spec.objectives):
+            say("  objective needs the baseline: computing it before the trials")
+            baseline = ray.get(baseline_ref)
+            cache.put(key, baseline)
+            baseline_ref = None
+
+    watcher = None
+    if baseline_ref is not None:
+        ref = baseline_ref
+
+        def store_baseline() -> None:
+            cache.put(key, ray.get(ref))
+
+        watcher = threading.Thread(target=store_baseline, daemon=True)
+        watcher.start()
+
+    if (scenario_dir / "tuner.pkl").exists():
+        trainable, _, _ = _make_tuner_parts(spec, index, exp_dir, baseline)
+        tuner = tune.Tuner.restore(
+            str(scenario_dir), trainable, resume_unfinished=True, resume_errored=True
+        )
+    else:
+        trainable, tune_config, run_config = _make_tuner_parts(spec, index, exp_dir, baseline)
+        tuner = tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
+    tuner.fit()
+    if not scenario_finished(spec, exp_dir, index):
+        # Tune stops gracefully on Ctrl-C and returns; the experiment state is saved.
+        raise SweepInterrupted(
+            f"interrupted before every trial finished: `aesweep resume {exp_dir}` continues"
+        )
+    if watcher is not None:
+        watcher.join()
+
+
+def start_sweep(spec_data: dict[str, Any], spec: SweepSpec, storage: Path, say: Printer) -> Path:
+    """Create the experiment folder with the spec in it; refuse to reuse a folder."""
+    exp_dir = storage / spec.name
+    if (exp_dir / SPEC_FILE).exists():
+        raise SweepError(
+            f"{exp_dir} already holds a sweep: `aesweep resume {exp_dir}` continues it, "
+            "or choose another --name"
+        )
+    exp_dir.mkdir(parents=True, exist_ok=True)
+    write_yaml_atomic(exp_dir / SPEC_FILE, {**spec_data, "name": spec.name})
+    return exp_dir
+
+
+def run_experiment(exp_dir: Path, say: Printer) -> dict[str, Any]:
+    """Run (or continue) every scenario of the sweep in ``exp_dir``; write the outputs."""
+    spec = load_experiment_spec(exp_dir)
+    cache = BaselineCache(exp_dir.parent / "baselines")
+    for index in range(len(spec.scenarios)):
+        if scenario_finished(spec, exp_dir, index):
+            say(f"scenario {index}: finished earlier, kept")
+            continue
+        _run_scenario(spec, index, exp_dir, cache, say)
+    summary = summarize(exp_dir)
+    write_json_atomic(exp_dir / SUMMARY_FILE, summary)
+    if summary["best"] is not None:
+        write_yaml_atomic(
+            exp_dir / BEST_FILE,
+            summary["best"]["trial_config"],
+            header=f"# best trial of sweep {spec.name!r}: {summary['best']['trial_id']}\n",
+        )
+    return summary
+
+
+def load_experiment_spec(exp_dir: Path) -> SweepSpec:
+    from aesweep.config import ConfigError
+
+    path = exp_dir / SPEC_FILE
+    if not path.exists():
+        raise ConfigError("", f"{exp_dir}: not a sweep folder (no {SPEC_FILE})")
+    data = load_yaml_mapping(path, error=ConfigError)
+    return sweep_spec_from_dict(data, exp_dir.name)
+
+
+# ---------------------------------------------------------------------------
+# Reading results (works during and after a run)
+
+
+def _trial_rows(exp_dir: Path, index: int) -> list[dict[str, Any]]:
+    """Tune's view of a scenario's trials, from the experiment folder."""
+    scenario_dir = _scenario_dir(exp_dir, index)
+    if not scenario_dir.exists():
+        return []
+    rows = []
+    for trial_dir in sorted(p for p in scenario_dir.iterdir() if p.is_dir()):
+        params_file = trial_dir / "params.json"
+        if not params_file.exists():
+            continue
+        params = json.loads(params_file.read_text())
+        reports = []
+        result_file = trial_dir / "result.json"
+        if result_file.exists():
+            for line in result_file.read_text().splitlines():
+                if line.strip():
+                    try:
+                        reports.append(json.loads(line))
+                    except json.JSONDecodeError:
+                        break  # a line being written
+        last = reports[-1] if reports else {}
+        rows.append(
+            {
+                "trial_dir": trial_dir,
+                "trial_id": last.get("trial_id", trial_dir.name),
+                "params": params,
+                "last": last,
+                "reports": len(reports),
+            }
+        )
+    return rows
+
+
+def _trial_states(exp_dir: Path, index: int) -> dict[str, dict[str, Any]]:
+    """trial_id -> {status, error} from Tune's experiment state file."""
+    scenario_dir = _scenario_dir(exp_dir, index)
+    states: dict[str, dict[str, Any]] = {}
+    candidates = sorted(scenario_dir.glob("experiment_state-*.json"))
+    if not candidates:
+        return states
+    data = json.loads(candidates[-1].read_text())
+    for entry in data.get("trial_data", []):
+        # Each entry: [trial metadata JSON (id, status, ...), runtime JSON (errors, ...)].
+        try:
+            meta = json.loads(entry[0])
+            runtime = json.loads(entry[1]) if len(entry) > 1 else {}
+        except (json.JSONDecodeError, TypeError, IndexError):
+            continue
+        trial_id = meta.get("trial_id")
+        if trial_id:
+            states[trial_id] = {
+                "status": meta.get("status"),
+                "error": runtime.get("error_filename"),
+            }
+    return states
+
+
+def scenario_finished(spec: SweepSpec, exp_dir: Path, index: int) -> bool:
+    rows = _trial_rows(exp_dir, index)
+    states = _trial_states(exp_dir, index)
+    done = [
+        r for r in rows if states.get(r["trial_id"], {}).get("status") in ("TERMINATED", "ERROR")
+    ]
+    return len(done) >= spec.num_samples
+
+
+def _final_result(trial_dir: Path) -> dict[str, Any] | None:
+    files = sorted(trial_dir.glob(f"checkpoint_*/{RESULT_FILE}"))
+    return json.loads(files[-1].read_text()) if files else None
+
+
+def summarize(exp_dir: Path) -> dict[str, Any]:
+    """Every trial with its config, status, final metrics and gain; the best; baselines."""
+    spec = load_experiment_spec(exp_dir)
+    cache = BaselineCache(exp_dir.parent / "baselines")
+    trials: list[dict[str, Any]] = []
+    baselines = []
+    for index, sigma in enumerate(spec.scenarios):
+        base = spec.scenario_trial(sigma)
+        baseline = None
+        if spec.baseline:
+            key = baseline_key(base)
+            baseline = cache.get(key)
+            meta_file = exp_dir / f"scenario-{index}.baseline.json"
+            meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+            baselines.append(
+                {
+                    "scenario": index,
+                    "obs_noise_std": sigma,
+                    "key": key,
+                    "cache_hit": meta.get("cache_hit", False),
+                    "available": baseline is not None,
+                    "aggregate": baseline["aggregate"] if baseline else None,
+                    "node_id": baseline.get("node_id") if baseline else None,
+                }
+            )
+        states = _trial_states(exp_dir, index)
+        for row in _trial_rows(exp_dir, index):
+            last = row["last"]
+            state = states.get(row["trial_id"], {})
+            status = state.get("status") or ("RUNNING" if not last.get("done") else "TERMINATED")
+            params = _flatten(row["params"])
+            trial_config = base.with_overrides(params).to_dict()
+            entry: dict[str, Any] = {
+                "trial_id": row["trial_id"],
+                "scenario": index,
+                "obs_noise_std": sigma,
+                "params": params,
+                "trial_config": trial_config,
+                "status": status,
+                "finished_budget": bool(last.get("done")),
+                "episodes": last.get("episodes"),
+                "metrics": {k: last.get(k) for k in _REPORTED if k in last},
+                "node_id": last.get("node_id"),
+                "pid": last.get("pid"),
+                "error": state.get("error"),
+            }
+            # An early-stopped trial's last report censors unfinished seeds at the budget.
+            per_seed = last.get("per_seed_episodes_to_threshold")
+            if baseline is not None and per_seed is not None:
+                base_e2t = baseline["per_seed"]["episodes_to_threshold"]
+                seed_gains = gains(base_e2t, per_seed)
+                entry["gain"] = {
+                    "per_seed": seed_gains,
+                    **aggregate(seed_gains, stream(spec.trial.seed, "bootstrap")),
+                    "probability_of_improvement": probability_of_improvement(
+                        per_seed, base_e2t, lower_is_better=True
+                    ),
+                }
+            trials.append(entry)
+    best = _best_trial(spec, trials)
+    return {
+        "name": spec.name,
+        "version": aesweep.__version__,
+        "objective": [{"metric": o.metric, "mode": o.mode} for o in spec.objectives],
+        "num_trials": len(trials),
+        "status_counts": _counts(t["status"] for t in trials),
+        "trials": trials,
+        "best": best,
+        "baselines": baselines,
+    }
+
+
+_REPORTED = (
+    "episodes_to_threshold",
+    "steps_to_threshold",
+    "reached",
+    "auc",
+    "final_return",
+    "eval_return",
+    "moving_avg",
+    "gain",
+    "probability_of_improvement",
+    "env_steps",
+)
+
+
+def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def _counts(values: Any) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
+def objective_value(spec: SweepSpec, trial: dict[str, Any]) -> float | None:
+    """The first objective of a trial, from its metrics or its gain."""
+    metric = spec.objectives[0].metric
+    if metric == "gain":
+        return (trial.get("gain") or {}).get("iqm")
+    if metric == "probability_of_improvement":
+        return (trial.get("gain") or {}).get("probability_of_improvement")
+    value = trial["metrics"].get(metric)
+    return None if value is None else float(value)
+
+
+def ranked_trials(spec: SweepSpec, trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Trials that ran to the end of their budget (or were stopped early), best first."""
+    sign = 1.0 if spec.objectives[0].mode == "min" else -1.0
+    scored = [
+        (sign * v, i, t)
+        for i, t in enumerate(trials)
+        if t["status"] == "TERMINATED"
+        and (v := objective_value(spec, t)) is not None
+        and np.isfinite(v)
+    ]
+    return [t for _, _, t in sorted(scored, key=lambda s: (s[0], s[1]))]
+
+
+def _best_trial(spec: SweepSpec, trials: list[dict[str, Any]]) -> dict[str, Any] | None:
+    ranked = ranked_trials(spec, trials)
+    return ranked[0] if ranked else None

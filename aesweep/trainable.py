@@ -1,0 +1,143 @@
+"""The Ray Tune trainable: a plain function that runs one trial and reports dicts.
+
+One of the two modules that import Ray (with ``sweep.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from typing import Any
+
+import numpy as np
+import ray
+import torch
+from ray import tune
+
+from aesweep.config import TrialConfig
+from aesweep.dqn import Progress
+from aesweep.jsonio import json_safe
+from aesweep.metrics import iqm, moving_average, seed_metrics
+from aesweep.pipeline import compare, run_arm
+
+RESULT_FILE = "result.json"
+
+
+def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> dict[str, Any]:
+    """Metrics over the first ``episodes`` episodes of every agent, for schedulers.
+
+    ``episodes_to_threshold`` is censored at the *full* budget (and steps at the most a
+    full budget could take), so a trial stopped now never looks better to the searcher
+    than it would at the end of its budget.
+    """
+    m = config.metrics
+    budget = config.budget.episodes
+    max_steps = config.budget.max_env_steps or budget * _max_episode_steps(config)
+    per_seed = []
+    moving = []
+    for returns in progress.returns:
+        head = returns[:episodes]
+        per_seed.append(seed_metrics(head, [1] * len(head), [], m.threshold, m.window, budget))
+        avg = moving_average(head, min(m.window, len(head)))
+        moving.append(float(avg[-1]))
+    e2t = [s.episodes_to_threshold for s in per_seed]
+    return {
+        "episodes": episodes,
+        "env_steps": progress.env_steps,
+        "moving_avg": float(np.mean(moving)),
+        "auc": float(np.mean([s.auc for s in per_seed])),
+        "episodes_to_threshold": iqm(e2t),
+        "per_seed_episodes_to_threshold": e2t,
+        "steps_to_threshold": float(max_steps),  # unknown until the end: the worst case
+        "reached": float(np.mean([s.reached for s in per_seed])),
+        "done": False,
+    }
+
+
+def _max_episode_steps(config: TrialConfig) -> int:
+    import gymnasium as gym
+
+    spec = gym.spec(config.scenario.env_id)
+    return spec.max_episode_steps or 1000
+
+
+def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> dict[str, Any]:
+    """The flat dict a finished trial reports: IQM across seeds of every metric, and more."""
+    config = result["config"]
+    out: dict[str, Any] = {
+        "episodes": config["budget"]["episodes"],
+        "env_steps": result["timing"]["env_steps"],
+        "done": True,
+    }
+    for name, stats in result["aggregate"].items():
+        out[name] = stats["iqm"]
+        out[f"{name}_mean"] = stats["mean"]
+    returns = result["per_seed"]["returns"]
+    window = config["metrics"]["window"]
+    out["moving_avg"] = float(
+        np.mean([moving_average(r, min(window, len(r)))[-1] for r in returns])
+    )
+    out["per_seed_episodes_to_threshold"] = result["per_seed"]["episodes_to_threshold"]
+    out["ae_wall_s"] = result["timing"]["ae_wall_s"]
+    out["agent_steps_per_s"] = result["timing"]["agent_steps_per_s"]
+    if baseline is not None:
+        gain = compare(result, baseline, config["seed"])
+        out["gain"] = gain["aggregate"]["iqm"]
+        out["probability_of_improvement"] = gain["probability_of_improvement"][
+            "episodes_to_threshold"
+        ]
+    return out
+
+
+def train_trial(
+    params: dict[str, Any],
+    base_trial: dict[str, Any],
+    report_every: int,
+    baseline: dict[str, Any] | None = None,
+    threads: int = 1,
+) -> None:
+    """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune."""
+    torch.set_num_threads(threads)
+    flat = _flatten(params)
+    config = TrialConfig.from_dict(base_trial).with_overrides(flat)
+    budget = config.budget.episodes
+    context = ray.get_runtime_context()
+    identity = {"node_id": context.get_node_id(), "pid": os.getpid()}
+    next_report = report_every
+
+    def progress(p: Progress) -> None:
+        nonlocal next_report
+        done = min(p.episodes)
+        if done >= next_report and done < budget:
+            next_report = done - done % report_every + report_every
+            tune.report({**running_metrics(p, config, done), **identity})
+
+    result = run_arm(config, progress)
+    metrics = {**final_metrics(result, baseline), **identity}
+    with tempfile.TemporaryDirectory() as tmp:
+        with open(os.path.join(tmp, RESULT_FILE), "w") as f:
+            json.dump(json_safe(result), f)
+        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+
+
+def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Tune may hand dotted keys back nested; flatten to dotted paths."""
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{path}."))
+        else:
+            out[path] = value
+    return out
+
+
+@ray.remote
+def baseline_task(trial: dict[str, Any], threads: int = 1) -> dict[str, Any]:
+    """The paired baseline of a scenario, as Ray work beside the trials."""
+    torch.set_num_threads(threads)
+    config = TrialConfig.from_dict({**trial, "arm": "baseline"})
+    result = run_arm(config)
+    result["node_id"] = ray.get_runtime_context().get_node_id()
+    return json_safe(result)

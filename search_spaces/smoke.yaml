@@ -1,0 +1,16 @@
+# Smoke sweep: does the whole machine work? Random search over the latent size and λ,
+# 2 seeds x 40 episodes per trial, 4 trials two at a time, with the paired baseline.
+# Far too short for results. About 2 minutes on 2 cores; `make run` runs it.
+name: smoke
+seeds: 2
+scenario: {env_id: LunarLander-v3, obs_noise_std: 0.01}
+ae: {max_steps: 300, dataset_size: 4000, validation_size: 500}
+budget: {episodes: 40}
+metrics: {window: 20, eval_episodes: 2}
+space:
+  ae.latent_dim: {type: int, low: 2, high: 12}
+  ae.contractive_lambda: {type: float, low: 1.0e-6, high: 1.0e-2, log: true}
+search: {sampler: random, num_samples: 4, max_concurrent: 2, seed: 0}
+objective: {metric: episodes_to_threshold, mode: min}
+baseline: true
+report_every: 10

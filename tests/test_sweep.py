@@ -1,0 +1,193 @@
+"""Sweeps end to end on a real local Ray cluster, through the CLI as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from tests.ray_cluster import LocalCluster
+
+TINY_SWEEP = """\
+name: {name}
+seeds: 2
+ae: {{max_steps: 100, dataset_size: 1000, validation_size: 200}}
+budget: {{episodes: {episodes}}}
+metrics: {{window: 5, eval_episodes: 1}}
+space:
+  ae.latent_dim: {{type: int, low: 2, high: 8}}
+  ae.contractive_lambda: {{type: float, low: 1.0e-6, high: 1.0e-2, log: true}}
+search: {{sampler: {sampler}, num_samples: {samples}, max_concurrent: {concurrent}, seed: 3}}
+report_every: 5
+"""
+
+
+def spec_text(
+    name: str, samples: int = 3, concurrent: int = 2, episodes: int = 10, sampler: str = "tpe"
+) -> str:
+    return TINY_SWEEP.format(
+        name=name, samples=samples, concurrent=concurrent, episodes=episodes, sampler=sampler
+    )
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
+    ray_tmp = Path("/tmp") / f"aesweep-ray-{os.getpid()}"
+    c = LocalCluster(ray_tmp)
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
+def aesweep(*args: str, cwd: Path, timeout: float = 400) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "aesweep.cli", *args]
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: Path) -> None:
+    (tmp_path / "space.yaml").write_text(spec_text("smoke"))
+    proc = aesweep(
+        "run", "space.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "smoke"
+    summary = json.loads((exp / "summary.json").read_text())
+    assert summary["num_trials"] == 3 and summary["status_counts"] == {"TERMINATED": 3}
+    for trial in summary["trials"]:
+        assert trial["finished_budget"] and trial["node_id"] and trial["pid"]
+        assert set(trial["params"]) == {"ae.latent_dim", "ae.contractive_lambda"}
+        assert 2 <= trial["params"]["ae.latent_dim"] <= 8
+        assert len(trial["gain"]["per_seed"]) == 2 and "ci95" in trial["gain"]
+        assert trial["metrics"]["episodes_to_threshold"] is not None
+    (baseline,) = summary["baselines"]
+    assert baseline["available"] and baseline["cache_hit"] is False
+    assert summary["best"]["trial_id"] in {t["trial_id"] for t in summary["trials"]}
+    assert "best trial" in proc.stdout and "gain over baseline" in proc.stdout
+
+    # best.yaml is a trial config that `aesweep trial` runs as it is.
+    best = yaml.safe_load((exp / "best.yaml").read_text())
+    assert best["ae"]["latent_dim"] == summary["best"]["params"]["ae.latent_dim"]
+    exported = aesweep("export", str(exp), "--out", "exported.yaml", cwd=tmp_path)
+    assert exported.returncode == 0, exported.stderr
+    assert yaml.safe_load((tmp_path / "exported.yaml").read_text()) == best
+    top = aesweep("export", str(exp), "--top", "3", "--format", "json", cwd=tmp_path)
+    assert len(json.loads(top.stdout)) == 3
+    rerun = aesweep("trial", "exported.yaml", "--out", "again", "--episodes", "3", cwd=tmp_path)
+    assert rerun.returncode == 0, rerun.stderr
+    assert (
+        json.loads((tmp_path / "again" / "result.json").read_text())["config"]["ae"] == best["ae"]
+    )
+
+    # The Optuna study is readable after the run, with every trial in it.
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(exp / "optuna.journal"))
+    )
+    study = optuna.load_study(study_name="smoke.scenario-0", storage=storage)
+    assert len(study.trials) == 3
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    assert {t.params["ae.latent_dim"] for t in study.trials} == {
+        t["params"]["ae.latent_dim"] for t in summary["trials"]
+    }
+
+    # status reads the folder; a second sweep with the same baseline key reuses the baseline.
+    status = aesweep("status", str(exp), cwd=tmp_path)
+    assert status.returncode == 0 and "3 trials (3 terminated)" in status.stdout
+    (tmp_path / "space2.yaml").write_text(spec_text("again", samples=1, concurrent=1))
+    second = aesweep(
+        "run", "space2.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert second.returncode == 0, second.stderr[-3000:]
+    summary2 = json.loads((tmp_path / "res" / "again" / "summary.json").read_text())
+    assert summary2["baselines"][0]["cache_hit"] is True
+    assert summary2["baselines"][0]["key"] == baseline["key"]
+    assert "(cached)" in second.stdout
+    baseline_files = list((tmp_path / "res" / "baselines").glob("*.json"))
+    assert len(baseline_files) == 1  # computed once
+
+
+def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_path: Path) -> None:
+    (tmp_path / "space.yaml").write_text(
+        spec_text("resumable", samples=4, concurrent=1, episodes=15)
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "aesweep.cli",
+        "run",
+        "space.yaml",
+        "--storage-path",
+        "res",
+        "--address",
+        cluster.address,
+    ]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    exp = tmp_path / "res" / "resumable" / "scenario-0"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(exp.glob("*/checkpoint_*/result.json"))) < 1:
+        assert proc.poll() is None, "the sweep ended before it was interrupted"
+        time.sleep(0.5)
+    first_done = list(exp.glob("*/checkpoint_*/result.json"))
+    assert first_done, "no trial finished in time"
+    finished_dir = first_done[0].parent.parent
+    stamp = first_done[0].stat().st_mtime
+    proc.send_signal(signal.SIGINT)  # what Ctrl-C does
+    proc.wait(timeout=120)
+    assert not (tmp_path / "res" / "resumable" / "summary.json").exists()
+
+    resumed = aesweep("resume", "res/resumable", "--address", cluster.address, cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "resumable" / "summary.json").read_text())
+    assert summary["num_trials"] == 4 and summary["status_counts"] == {"TERMINATED": 4}
+    # The trial that had finished was kept, not run again.
+    assert first_done[0].stat().st_mtime == stamp
+    kept = [
+        t for t in summary["trials"] if finished_dir.name.startswith(f"train_trial_{t['trial_id']}")
+    ]
+    assert len(kept) == 1
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(
+            str(tmp_path / "res" / "resumable" / "optuna.journal")
+        )
+    )
+    study = optuna.load_study(study_name="resumable.scenario-0", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(complete) >= 4
+
+    again = aesweep("resume", "res/resumable", "--address", cluster.address, cwd=tmp_path)
+    assert again.returncode == 0 and "already finished" in again.stdout
+
+
+def test_dashboard_needs_the_token(cluster: LocalCluster) -> None:
+    cluster.wait_dashboard()
+    url = cluster.dashboard_url + "/api/version"
+    with pytest.raises(urllib.error.HTTPError) as denied:
+        urllib.request.urlopen(url, timeout=10)
+    assert denied.value.code in (401, 403)
+    token = (Path.home() / ".ray" / "auth_token").read_text().strip()
+    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"})
+    body = json.loads(urllib.request.urlopen(request, timeout=10).read())
+    assert body["ray_version"].startswith("2.60")
+
+
+def test_existing_experiment_is_not_overwritten(cluster: LocalCluster, tmp_path: Path) -> None:
+    exp = tmp_path / "res" / "taken"
+    exp.mkdir(parents=True)
+    (exp / "spec.yaml").write_text("name: taken\n")
+    (tmp_path / "space.yaml").write_text(spec_text("taken"))
+    proc = aesweep(
+        "run", "space.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert proc.returncode == 2 and "aesweep resume" in proc.stderr
+    assert (exp / "spec.yaml").read_text() == "name: taken\n"
