@@ -18,8 +18,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# The main job: the smoke sweep (with its paired baseline), then the best config exported.
+# Each run gets its own experiment name, so an earlier run is never overwritten.
+ifndef RUN_NAME
+RUN_NAME := smoke-$(shell date +%Y%m%d-%H%M%S)
+endif
 run: install
-	$(BIN)/aesweep trial configs/short.yaml --out aesweep_results/short-trial --baseline --force
+	$(BIN)/aesweep run search_spaces/smoke.yaml --name $(RUN_NAME)
+	$(BIN)/aesweep export aesweep_results/$(RUN_NAME) --out aesweep_results/$(RUN_NAME)/exported.yaml
 
 test: install
 	$(BIN)/python -m pytest -q

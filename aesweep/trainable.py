@@ -80,6 +80,7 @@ def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> di
     )
     out["per_seed_episodes_to_threshold"] = result["per_seed"]["episodes_to_threshold"]
     out["ae_wall_s"] = result["timing"]["ae_wall_s"]
+    out["trial_wall_s"] = result["timing"]["wall_s"]
     out["agent_steps_per_s"] = result["timing"]["agent_steps_per_s"]
     if baseline is not None:
         gain = compare(result, baseline, config["seed"])
