@@ -128,6 +128,19 @@ def _distribution(p: ParamSpec) -> optuna.distributions.BaseDistribution:
     return optuna.distributions.CategoricalDistribution(list(p.values))
 
 
+class _PicklableNSGAII(optuna.samplers.NSGAIISampler):
+    """NSGA-II whose thread lock is recreated on unpickling: Tune pickles the searcher."""
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state.pop("_thread_lock", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._thread_lock = threading.Lock()
+
+
 def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     s = optuna.samplers
     if spec.is_grid:
@@ -144,7 +157,7 @@ def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     if kind == "qmc":
         return s.QMCSampler(seed=seed)
     if kind == "nsga2":
-        return s.NSGAIISampler(seed=seed)
+        return _PicklableNSGAII(seed=seed)
     raise SweepError(f"unknown sampler {kind!r}")
 
 
@@ -421,7 +434,7 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
         for row in _trial_rows(exp_dir, index):
             last = row["last"]
             state = states.get(row["trial_id"], {})
-            status = state.get("status") or ("RUNNING" if not last.get("done") else "TERMINATED")
+            status = state.get("status") or "RUNNING"
             params = _flatten(row["params"])
             trial_config = base.with_overrides(params).to_dict()
             entry: dict[str, Any] = {
@@ -431,7 +444,7 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
                 "params": params,
                 "trial_config": trial_config,
                 "status": status,
-                "finished_budget": bool(last.get("done")),
+                "finished_budget": bool(last.get("finished_budget")),
                 "episodes": last.get("episodes"),
                 "metrics": {k: last.get(k) for k in _REPORTED if k in last},
                 "node_id": last.get("node_id"),

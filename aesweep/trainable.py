@@ -51,7 +51,7 @@ def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> d
         "per_seed_episodes_to_threshold": e2t,
         "steps_to_threshold": float(max_steps),  # unknown until the end: the worst case
         "reached": float(np.mean([s.reached for s in per_seed])),
-        "done": False,
+        "finished_budget": False,
     }
 
 
@@ -68,7 +68,7 @@ def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> di
     out: dict[str, Any] = {
         "episodes": config["budget"]["episodes"],
         "env_steps": result["timing"]["env_steps"],
-        "done": True,
+        "finished_budget": True,
     }
     for name, stats in result["aggregate"].items():
         out[name] = stats["iqm"]

@@ -140,6 +140,9 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
         time.sleep(0.5)
     first_done = list(exp.glob("*/checkpoint_*/result.json"))
     assert first_done, "no trial finished in time"
+    # status reads the folder while the sweep runs.
+    live = aesweep("status", "res/resumable", cwd=tmp_path)
+    assert live.returncode == 0 and "TERMINATED" in live.stdout
     finished_dir = first_done[0].parent.parent
     stamp = first_done[0].stat().st_mtime
     proc.send_signal(signal.SIGINT)  # what Ctrl-C does
@@ -191,3 +194,59 @@ def test_existing_experiment_is_not_overwritten(cluster: LocalCluster, tmp_path:
     )
     assert proc.returncode == 2 and "aesweep resume" in proc.stderr
     assert (exp / "spec.yaml").read_text() == "name: taken\n"
+
+
+def test_fixed_search_seed_repeats_configs_and_metrics(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """Sequential (max_concurrent 1) runs with the same search seed are the same sweep."""
+    params, metrics = [], []
+    for name in ("first", "second"):
+        text = spec_text(name, samples=3, concurrent=1, episodes=6) + "baseline: false\n"
+        (tmp_path / f"{name}.yaml").write_text(text)
+        proc = aesweep(
+            "run",
+            f"{name}.yaml",
+            "--storage-path",
+            "res",
+            "--address",
+            cluster.address,
+            cwd=tmp_path,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        summary = json.loads((tmp_path / "res" / name / "summary.json").read_text())
+        trials = sorted(summary["trials"], key=lambda t: t["trial_config"]["ae"]["latent_dim"])
+        params.append([t["params"] for t in trials])
+        metrics.append([t["metrics"] for t in trials])
+    assert params[0] == params[1]
+    assert metrics[0] == metrics[1]
+    assert len({json.dumps(p, sort_keys=True) for p in params[0]}) == 3  # distinct suggestions
+
+
+def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = spec_text("asha", samples=6, concurrent=2, episodes=20, sampler="nsga2") + (
+        "objective: [{metric: episodes_to_threshold, mode: min}, {metric: auc, mode: max}]\n"
+        "scheduler: {type: asha, metric: auc, mode: max, grace_period: 5, max_t: 20,"
+        " reduction_factor: 2}\n"
+        "baseline: false\n"
+    )
+    (tmp_path / "asha.yaml").write_text(text)
+    proc = aesweep(
+        "run", "asha.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "asha" / "summary.json").read_text())
+    assert summary["num_trials"] == 6
+    stopped = [t for t in summary["trials"] if not t["finished_budget"]]
+    assert stopped, "ASHA stopped no trial"
+    for t in stopped:
+        assert t["episodes"] < 20
+        # Censored at the full budget: an early stop never looks better than the end would.
+        assert t["metrics"]["episodes_to_threshold"] == 20
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(
+            str(tmp_path / "res" / "asha" / "optuna.journal")
+        )
+    )
+    study = optuna.load_study(study_name="asha.scenario-0", storage=storage)
+    assert len(study.directions) == 2 and len(study.trials) == 6
