@@ -250,3 +250,31 @@ def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
     )
     study = optuna.load_study(study_name="asha.scenario-0", storage=storage)
     assert len(study.directions) == 2 and len(study.trials) == 6
+
+
+def test_grid_over_scenarios_with_a_baseline_each(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = """\
+name: grid
+seeds: 2
+ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
+budget: {episodes: 6}
+metrics: {window: 3, eval_episodes: 1}
+space:
+  ae.latent_dim: {type: grid, values: [2, 5]}
+scenarios: [0.01, 0.2]
+search: {max_concurrent: 2}
+report_every: 3
+"""
+    (tmp_path / "grid.yaml").write_text(text)
+    proc = aesweep(
+        "run", "grid.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "grid" / "summary.json").read_text())
+    cells = sorted((t["obs_noise_std"], t["params"]["ae.latent_dim"]) for t in summary["trials"])
+    assert cells == [(0.01, 2), (0.01, 5), (0.2, 2), (0.2, 5)]  # every grid point, per scenario
+    for t in summary["trials"]:
+        assert t["trial_config"]["scenario"]["obs_noise_std"] == t["obs_noise_std"]
+        assert t["gain"] is not None
+    keys = {b["obs_noise_std"]: b["key"] for b in summary["baselines"]}
+    assert set(keys) == {0.01, 0.2} and keys[0.01] != keys[0.2]
