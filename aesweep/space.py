@@ -320,6 +320,8 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
     if not isinstance(raw_space, dict):
         raise ConfigError("space", f"must be a mapping of dotted paths, got {raw_space!r}")
     space = tuple(_parse_param(str(p), raw, trial) for p, raw in raw_space.items())
+    if not space:
+        raise ConfigError("space", "is empty: nothing to search (`aesweep trial` runs one config)")
     if any(p.type == "grid" for p in space) and not all(p.type == "grid" for p in space):
         bad = next(p for p in space if p.type != "grid")
         raise ConfigError(

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -141,6 +142,26 @@ class _PicklableNSGAII(optuna.samplers.NSGAIISampler):
         self._thread_lock = threading.Lock()
 
 
+class _OptunaSearch(OptunaSearch):
+    """OptunaSearch that records an errored trial as FAIL in the study.
+
+    Ray's version tells Optuna the last reported value of an errored trial as COMPLETE
+    when that value exists (our intermediate reports carry the censored objective).
+    """
+
+    def on_trial_complete(
+        self, trial_id: str, result: dict[str, Any] | None = None, error: bool = False
+    ) -> None:
+        if error and trial_id in self._ot_trials and trial_id not in self._completed_trials:
+            try:
+                self._ot_study.tell(self._ot_trials[trial_id], state=optuna.trial.TrialState.FAIL)
+            except RuntimeError:
+                pass  # GridSampler calls study.stop() once the grid is done; Ray ignores it too
+            self._completed_trials.add(trial_id)
+            return
+        super().on_trial_complete(trial_id, result, error)
+
+
 def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     s = optuna.samplers
     if spec.is_grid:
@@ -195,7 +216,7 @@ def _make_tuner_parts(
     metrics = [o.metric for o in spec.objectives]
     modes: list[str] = [o.mode for o in spec.objectives]
     single = len(metrics) == 1
-    searcher = OptunaSearch(
+    searcher = _OptunaSearch(
         space={p.path: _distribution(p) for p in spec.space},
         metric=metrics[0] if single else metrics,
         mode=modes[0] if single else modes,
@@ -358,13 +379,19 @@ def _trial_rows(exp_dir: Path, index: int) -> list[dict[str, Any]]:
         rows.append(
             {
                 "trial_dir": trial_dir,
-                "trial_id": last.get("trial_id", trial_dir.name),
+                "trial_id": last.get("trial_id") or _id_from_dir(trial_dir.name),
                 "params": params,
                 "last": last,
                 "reports": len(reports),
             }
         )
     return rows
+
+
+def _id_from_dir(name: str) -> str:
+    """Tune names trial folders ``<trainable>_<trial_id>_<n>_<params>_<date>``."""
+    match = re.match(r"^train_trial_([0-9a-f]+)_", name)
+    return match.group(1) if match else name
 
 
 def _trial_states(exp_dir: Path, index: int) -> dict[str, dict[str, Any]]:
@@ -400,9 +427,16 @@ def scenario_finished(spec: SweepSpec, exp_dir: Path, index: int) -> bool:
     return len(done) >= spec.num_samples
 
 
-def _final_result(trial_dir: Path) -> dict[str, Any] | None:
-    files = sorted(trial_dir.glob(f"checkpoint_*/{RESULT_FILE}"))
-    return json.loads(files[-1].read_text()) if files else None
+def _error_reason(trial_dir: Path) -> str | None:
+    """The last line of Tune's error.txt: the exception and its message."""
+    diverged = trial_dir / "diverged.txt"
+    if diverged.exists():
+        return f"DivergenceError: {diverged.read_text().strip()}"
+    error_file = trial_dir / "error.txt"
+    if not error_file.exists():
+        return None
+    lines = [line for line in error_file.read_text().splitlines() if line.strip()]
+    return lines[-1][:500] if lines else None
 
 
 def summarize(exp_dir: Path) -> dict[str, Any]:
@@ -449,7 +483,7 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
                 "metrics": {k: last.get(k) for k in _REPORTED if k in last},
                 "node_id": last.get("node_id"),
                 "pid": last.get("pid"),
-                "error": state.get("error"),
+                "error": _error_reason(row["trial_dir"]) if status == "ERROR" else None,
             }
             # An early-stopped trial's last report censors unfinished seeds at the budget.
             per_seed = last.get("per_seed_episodes_to_threshold")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,12 +17,13 @@ import torch
 from ray import tune
 
 from aesweep.config import TrialConfig
-from aesweep.dqn import Progress
+from aesweep.dqn import DivergenceError, Progress
 from aesweep.jsonio import json_safe
 from aesweep.metrics import iqm, moving_average, seed_metrics
 from aesweep.pipeline import compare, run_arm
 
 RESULT_FILE = "result.json"
+DIVERGED_FILE = "diverged.txt"
 
 
 def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> dict[str, Any]:
@@ -114,7 +116,16 @@ def train_trial(
             next_report = done - done % report_every + report_every
             tune.report({**running_metrics(p, config, done), **identity})
 
-    result = run_arm(config, progress)
+    # A diverged trial fails for good: Tune's retries are for crashed workers, and a
+    # deterministic divergence would only diverge again.
+    marker = Path(tune.get_context().get_trial_dir()) / DIVERGED_FILE
+    if marker.exists():
+        raise DivergenceError(marker.read_text().strip())
+    try:
+        result = run_arm(config, progress)
+    except DivergenceError as err:
+        marker.write_text(str(err))
+        raise
     metrics = {**final_metrics(result, baseline), **identity}
     with tempfile.TemporaryDirectory() as tmp:
         with open(os.path.join(tmp, RESULT_FILE), "w") as f:

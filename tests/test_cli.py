@@ -72,3 +72,23 @@ def test_validate_prints_the_resolved_config(tmp_path: Path) -> None:
     proc = aesweep("validate", "t.yaml", cwd=tmp_path)
     assert proc.returncode == 0
     assert "latent_dim: 2" in proc.stdout and "hidden_dim: 64" in proc.stdout
+
+
+def test_diverging_trial_exits_1_with_a_short_reason(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(
+        "seeds: 2\narm: baseline\ndqn: {lr: 1.0e+30, batch_size: 8}\nbudget: {episodes: 5}\n"
+    )
+    proc = aesweep("trial", "t.yaml", "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 1
+    assert "DivergenceError" in proc.stderr and "non-finite TD loss" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out" / "result.json").exists()
+
+
+def test_output_path_that_cannot_be_a_folder(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(TINY)
+    (tmp_path / "afile").write_text("")
+    proc = aesweep("trial", "t.yaml", "--out", "afile/out", cwd=tmp_path)
+    assert proc.returncode == 2 and "is not a directory" in proc.stderr
+    run = aesweep("run", "t.yaml", "--storage-path", "afile/res", cwd=tmp_path)
+    assert run.returncode == 2

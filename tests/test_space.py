@@ -96,9 +96,12 @@ def test_grid_space(tmp_path: Path) -> None:
         ("name: /abs/path", "name: invalid experiment name '/abs/path'"),
         ("spaces: {}", "spaces: unknown key (did you mean 'space'?)"),
         ("arm: baseline\nspace: {}", "arm: a sweep searches the ae arm"),
+        ("space: {}", "space: is empty: nothing to search"),
     ],
 )
 def test_bad_specs_name_their_path(tmp_path: Path, text: str, message: str) -> None:
+    if "space" not in text:
+        text += "\nspace: {ae.latent_dim: {type: int, low: 1, high: 4}}"
     with pytest.raises(ConfigError) as info:
         load_sweep_spec(write(tmp_path, text + "\n"))
     assert message in str(info.value)

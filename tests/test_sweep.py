@@ -278,3 +278,38 @@ report_every: 3
         assert t["gain"] is not None
     keys = {b["obs_noise_std"]: b["key"] for b in summary["baselines"]}
     assert set(keys) == {0.01, 0.2} and keys[0.01] != keys[0.2]
+
+
+def test_diverging_trial_fails_alone_with_its_reason(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = """\
+name: diverge
+seeds: 2
+ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
+dqn: {batch_size: 8}
+budget: {episodes: 8}
+metrics: {window: 3, eval_episodes: 1}
+space:
+  dqn.lr: {type: grid, values: [0.0005, 1.0e+30]}
+search: {max_concurrent: 2}
+baseline: false
+report_every: 4
+"""
+    (tmp_path / "diverge.yaml").write_text(text)
+    proc = aesweep(
+        "run", "diverge.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "diverge" / "summary.json").read_text())
+    by_lr = {t["params"]["dqn.lr"]: t for t in summary["trials"]}
+    assert by_lr[1e30]["status"] == "ERROR"
+    assert "DivergenceError" in by_lr[1e30]["error"] and "non-finite" in by_lr[1e30]["error"]
+    assert by_lr[0.0005]["status"] == "TERMINATED" and by_lr[0.0005]["error"] is None
+    assert summary["best"]["params"]["dqn.lr"] == 0.0005
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(
+            str(tmp_path / "res" / "diverge" / "optuna.journal")
+        )
+    )
+    study = optuna.load_study(study_name="diverge.scenario-0", storage=storage)
+    states = {t.params["dqn.lr"]: t.state for t in study.trials}
+    assert states == {1e30: optuna.trial.TrialState.FAIL, 0.0005: optuna.trial.TrialState.COMPLETE}
