@@ -12,10 +12,12 @@ One of the two modules that import Ray (with ``trainable.py``). The experiment f
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
 import threading
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +37,7 @@ from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.metrics import aggregate, gains, probability_of_improvement
 from aesweep.seeding import stream
 from aesweep.space import ParamSpec, SweepSpec, sweep_spec_from_dict
-from aesweep.trainable import RESULT_FILE, baseline_task, train_trial
+from aesweep.trainable import baseline_task, train_trial
 from aesweep.yamlio import load_yaml_mapping
 
 SPEC_FILE = "spec.yaml"
@@ -153,10 +155,10 @@ class _OptunaSearch(OptunaSearch):
         self, trial_id: str, result: dict[str, Any] | None = None, error: bool = False
     ) -> None:
         if error and trial_id in self._ot_trials and trial_id not in self._completed_trials:
-            try:
-                self._ot_study.tell(self._ot_trials[trial_id], state=optuna.trial.TrialState.FAIL)
-            except RuntimeError:
-                pass  # GridSampler calls study.stop() once the grid is done; Ray ignores it too
+            study = typing.cast(optuna.Study, self._ot_study)
+            # GridSampler calls study.stop() once the grid is done; Ray ignores it too.
+            with contextlib.suppress(RuntimeError):
+                study.tell(self._ot_trials[trial_id], state=optuna.trial.TrialState.FAIL)
             self._completed_trials.add(trial_id)
             return
         super().on_trial_complete(trial_id, result, error)
