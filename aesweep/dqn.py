@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ import torch
 from aesweep.config import TrialConfig
 from aesweep.env import env_dims, make_env
 from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, soft_update
-from aesweep.seeding import BlockStream, int_seed, stream, torch_generator
+from aesweep.seeding import BlockStream, int_seed, resume_reset_seed, stream, torch_generator
 
 
 class DivergenceError(RuntimeError):
@@ -77,10 +78,20 @@ def train_dqn(
     config: TrialConfig,
     encoder: Layers | None = None,
     progress: Callable[[Progress], None] | None = None,
+    checkpoint_every: int | None = None,
+    on_checkpoint: Callable[[dict[str, Any], Progress], None] | None = None,
+    resume: dict[str, Any] | None = None,
 ) -> DQNRun:
     """Train K agents (``config.seeds``) of one arm; ``encoder`` set means the AE arm.
 
     ``encoder``: the frozen encoders' layers, (K, ...) each.
+    ``on_checkpoint(state, progress)`` is called each time every agent has finished
+    another ``checkpoint_every`` episodes; ``resume=state`` continues from such a state.
+    A state holds networks, optimiser, replay, ε, the episode log, counters and random
+    streams, as tensors and plain data (``torch.load(..., weights_only=True)`` reads it).
+    Environments cannot be saved mid-episode: on resume, each agent's unfinished episode
+    is dropped and a new one starts from a reset seeded by (seed, episodes done), so the
+    episode log goes on with no gap and no duplicate.
     """
     dqn, budget = config.dqn, config.budget
     seeds = config.seed_list
@@ -127,6 +138,51 @@ def train_dqn(
     loss_sum = torch.zeros(k_agents)
     loss_count = np.zeros(k_agents, dtype=np.int64)
     step = 0
+    next_checkpoint = checkpoint_every or 0
+
+    def snapshot() -> dict[str, Any]:
+        return {
+            "format": 1,
+            "online": detached(online),
+            "target": detached(target),
+            "adam": adam.state_dict(),
+            "replay": replay[:, :size].clone(),
+            "size": size,
+            "pos": pos,
+            "step": step,
+            "eps": eps.tolist(),
+            "active": list(active),
+            "returns": [list(r) for r in returns],
+            "episode_steps": [list(s) for s in episode_steps],
+            "losses": [list(x) for x in losses],
+            "env_steps": list(env_steps),
+            "explore": explore.state_dict(),
+            "replay_draws": replay_draws.state_dict(),
+        }
+
+    if resume is not None:
+        with torch.no_grad():
+            for dst, src in zip(online + target, resume["online"] + resume["target"], strict=True):
+                dst.copy_(src)
+        adam.load_state_dict(resume["adam"])
+        size, pos, step = int(resume["size"]), int(resume["pos"]), int(resume["step"])
+        replay[:, :size] = resume["replay"]
+        eps = np.asarray(resume["eps"], dtype=np.float64)
+        active = [int(k) for k in resume["active"]]
+        active_mask[:] = False
+        active_mask[active] = True
+        returns = [list(r) for r in resume["returns"]]
+        episode_steps = [list(x) for x in resume["episode_steps"]]
+        losses = [list(x) for x in resume["losses"]]
+        env_steps = [int(x) for x in resume["env_steps"]]
+        explore.load_state_dict(resume["explore"])
+        replay_draws.load_state_dict(resume["replay_draws"])
+        restart = [
+            envs[k].reset(seed=resume_reset_seed(seeds[k], len(returns[k])))[0] for k in active
+        ]
+        if active:
+            current[active] = augment(np.stack(restart).astype(np.float32), active)
+        next_checkpoint = min(len(r) for r in returns) + (checkpoint_every or 0)
     start = time.perf_counter()
 
     def learn() -> None:
@@ -211,16 +267,20 @@ def train_dqn(
                     resets.append(k)
             if resets:
                 current[resets] = augment(next_obs[resets], resets)
+            snapshot_progress = Progress(
+                [len(r) for r in returns],
+                sum(env_steps) + int(ep_steps.sum()),
+                returns,
+                time.perf_counter() - start,
+                budget.episodes,
+            )
             if progress is not None:
-                progress(
-                    Progress(
-                        [len(r) for r in returns],
-                        sum(env_steps) + int(ep_steps.sum()),
-                        returns,
-                        time.perf_counter() - start,
-                        budget.episodes,
-                    )
-                )
+                progress(snapshot_progress)
+            done = min(snapshot_progress.episodes)
+            if on_checkpoint is not None and checkpoint_every and done >= next_checkpoint:
+                if active:
+                    on_checkpoint(snapshot(), snapshot_progress)
+                next_checkpoint = done - done % checkpoint_every + checkpoint_every
 
         # An env-step cap ends every active agent at once (they are in lockstep); the
         # unfinished episodes are dropped, so every logged episode is complete.

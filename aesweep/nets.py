@@ -131,7 +131,11 @@ class StackedAdam:
                     t[frozen] = keep
 
     def state_dict(self) -> dict[str, object]:
-        return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "step": self.step_count}
+        return {
+            "exp_avg": [t.clone() for t in self.exp_avg],
+            "exp_avg_sq": [t.clone() for t in self.exp_avg_sq],
+            "step": self.step_count.clone(),
+        }
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         with torch.no_grad():

@@ -29,8 +29,18 @@ from aesweep.seeding import stream
 ProgressFn = Callable[[Progress], None]
 
 
-def run_arm(config: TrialConfig, progress: ProgressFn | None = None) -> dict[str, Any]:
-    """Run ``config.arm`` on K seeds; the ``result.json`` structure for one arm."""
+def run_arm(
+    config: TrialConfig,
+    progress: ProgressFn | None = None,
+    checkpoint_every: int | None = None,
+    on_checkpoint: Callable[[dict[str, Any], Progress], None] | None = None,
+    resume: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run ``config.arm`` on K seeds; the ``result.json`` structure for one arm.
+
+    The checkpoint arguments go to :func:`aesweep.dqn.train_dqn`. On resume the
+    autoencoders are pretrained again: that is deterministic, so they come out the same.
+    """
     start = time.perf_counter()
     obs_dim, _ = env_dims(config.scenario.env_id)
 
@@ -49,7 +59,7 @@ def run_arm(config: TrialConfig, progress: ProgressFn | None = None) -> dict[str
             "steps": ae.steps,
         }
 
-    run = train_dqn(config, encoder, progress)
+    run = train_dqn(config, encoder, progress, checkpoint_every, on_checkpoint, resume)
     per_seed_metrics = [
         seed_metrics(r, s, e, config.metrics.threshold, config.metrics.window)
         for r, s, e in zip(run.returns, run.episode_steps, run.eval_returns, strict=True)

@@ -77,3 +77,24 @@ class BlockStream:
         row = self._values[:, self._cursor]
         self._cursor += 1
         return row
+
+    def state_dict(self) -> dict[str, object]:
+        """Everything needed to continue the same sequence (torch.load weights_only-safe)."""
+        import torch
+
+        return {
+            "generators": [g.bit_generator.state for g in self._generators],
+            "values": torch.from_numpy(self._values.copy()),
+            "cursor": self._cursor,
+        }
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        for gen, gen_state in zip(self._generators, state["generators"], strict=True):  # type: ignore[call-overload]
+            gen.bit_generator.state = gen_state
+        self._values = state["values"].numpy().copy()  # type: ignore[attr-defined]
+        self._cursor = int(state["cursor"])  # type: ignore[call-overload]
+
+
+def resume_reset_seed(seed: int, episodes_done: int) -> int:
+    """The env reset seed of an agent's first episode after a resume from a checkpoint."""
+    return int(stream(seed, "env_reset").integers(2**31 - 1, size=episodes_done + 1)[-1])

@@ -16,6 +16,8 @@ A ``space.yaml`` is a trial config with these extra top-level keys::
     scenarios: [0.01, 0.05]        # σ_env values: one sub-sweep each, never searched
     baseline: true                 # the paired baseline per scenario
     report_every: 10               # episodes between reports to Tune
+    checkpoint_every: 100          # episodes between trial checkpoints
+    max_failures: 2                # retries of a trial whose worker died
 """
 
 from __future__ import annotations
@@ -130,6 +132,8 @@ class SweepSpec:
     scenarios: tuple[float, ...]
     baseline: bool
     report_every: int
+    checkpoint_every: int
+    max_failures: int
 
     @property
     def is_grid(self) -> bool:
@@ -166,6 +170,8 @@ class SweepSpec:
             "scenarios": list(self.scenarios),
             "baseline": self.baseline,
             "report_every": self.report_every,
+            "checkpoint_every": self.checkpoint_every,
+            "max_failures": self.max_failures,
         }
 
 
@@ -179,6 +185,8 @@ SWEEP_KEYS = (
     "scenarios",
     "baseline",
     "report_every",
+    "checkpoint_every",
+    "max_failures",
 )
 
 
@@ -379,9 +387,16 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         if len(set(scenarios)) != len(scenarios):
             raise ConfigError("scenarios", "has duplicate values")
 
-    report_every = data.get("report_every", 10)
-    if isinstance(report_every, bool) or not isinstance(report_every, int) or report_every < 1:
-        raise ConfigError("report_every", f"must be an integer >= 1, got {report_every!r}")
+    counts = {}
+    for key, default, low in (
+        ("report_every", 10, 1),
+        ("checkpoint_every", 100, 1),
+        ("max_failures", 2, 0),
+    ):
+        value = data.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ConfigError(key, f"must be an integer >= {low}, got {value!r}")
+        counts[key] = value
 
     return SweepSpec(
         name=name,
@@ -393,7 +408,9 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         resources=resources,
         scenarios=scenarios,
         baseline=baseline,
-        report_every=report_every,
+        report_every=counts["report_every"],
+        checkpoint_every=counts["checkpoint_every"],
+        max_failures=counts["max_failures"],
     )
 
 

@@ -212,6 +212,7 @@ def _make_tuner_parts(
             report_every=spec.report_every,
             baseline=baseline,
             threads=threads,
+            checkpoint_every=spec.checkpoint_every,
         ),
         {"cpu": spec.resources.cpus_per_trial},
     )
@@ -244,7 +245,7 @@ def _make_tuner_parts(
         name=_scenario_dir(exp_dir, index).name,
         storage_path=str(exp_dir),
         checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
-        failure_config=tune.FailureConfig(max_failures=2),
+        failure_config=tune.FailureConfig(max_failures=spec.max_failures),
         verbose=1,
     )
     return trainable, tune_config, run_config

@@ -24,6 +24,7 @@ from aesweep.pipeline import compare, run_arm
 
 RESULT_FILE = "result.json"
 DIVERGED_FILE = "diverged.txt"
+STATE_FILE = "state.pt"
 
 
 def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> dict[str, Any]:
@@ -99,8 +100,13 @@ def train_trial(
     report_every: int,
     baseline: dict[str, Any] | None = None,
     threads: int = 1,
+    checkpoint_every: int | None = None,
 ) -> None:
-    """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune."""
+    """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune.
+
+    Every ``checkpoint_every`` episodes the whole training state goes to Tune as a
+    checkpoint; a restarted trial (its worker died) continues from the latest one.
+    """
     torch.set_num_threads(threads)
     flat = _flatten(params)
     config = TrialConfig.from_dict(base_trial).with_overrides(flat)
@@ -114,15 +120,32 @@ def train_trial(
         done = min(p.episodes)
         if done >= next_report and done < budget:
             next_report = done - done % report_every + report_every
-            tune.report({**running_metrics(p, config, done), **identity})
+            if not (checkpoint_every and done % checkpoint_every == 0):  # that one reports
+                tune.report({**running_metrics(p, config, done), **identity})
 
     # A diverged trial fails for good: Tune's retries are for crashed workers, and a
     # deterministic divergence would only diverge again.
     marker = Path(tune.get_context().get_trial_dir()) / DIVERGED_FILE
     if marker.exists():
         raise DivergenceError(marker.read_text().strip())
+    resume = None
+    checkpoint = tune.get_checkpoint()
+    if checkpoint is not None:
+        with checkpoint.as_directory() as folder:
+            state_file = Path(folder) / STATE_FILE
+            if state_file.exists():
+                resume = torch.load(state_file, weights_only=True)
+                next_report = min(len(r) for r in resume["returns"]) + report_every
+
+    def save(state: dict[str, Any], p: Progress) -> None:
+        done = min(p.episodes)
+        with tempfile.TemporaryDirectory() as tmp:
+            torch.save(state, os.path.join(tmp, STATE_FILE))
+            metrics = {**running_metrics(p, config, done), **identity}
+            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+
     try:
-        result = run_arm(config, progress)
+        result = run_arm(config, progress, checkpoint_every, save, resume)
     except DivergenceError as err:
         marker.write_text(str(err))
         raise

@@ -87,3 +87,26 @@ def test_env_step_cap_drops_the_unfinished_episode() -> None:
         assert run.env_steps[k] == 100
         assert sum(run.episode_steps[k]) <= 100
         assert len(run.returns[k]) == len(run.episode_steps[k]) == len(run.losses[k])
+
+
+def test_resume_from_a_checkpoint_continues_the_episode_log(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config = corridor_config(**{"budget.episodes": 40, "seeds": 2})
+    states: list[dict] = []
+    full = train_dqn(config, checkpoint_every=10, on_checkpoint=lambda s, p: states.append(s))
+    assert [min(len(r) for r in s["returns"]) for s in states] == [10, 20, 30]
+    # Through a file, as a restarted worker reads it.
+    torch.save(states[1], tmp_path / "state.pt")
+    state = torch.load(tmp_path / "state.pt", weights_only=True)
+    resumed = train_dqn(config, resume=state)
+    again = train_dqn(config, resume=torch.load(tmp_path / "state.pt", weights_only=True))
+    assert resumed.returns == again.returns  # resuming is deterministic
+    for k in range(2):
+        done = len(state["returns"][k])
+        assert len(resumed.returns[k]) == 40  # no gap, no duplicate
+        assert resumed.returns[k][:done] == full.returns[k][:done]
+        assert len(resumed.episode_steps[k]) == len(resumed.losses[k]) == 40
+    np.testing.assert_allclose(
+        [np.mean(r[-10:]) for r in resumed.returns],
+        [np.mean(r[-10:]) for r in full.returns],
+        atol=0.2,
+    )

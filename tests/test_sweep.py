@@ -313,3 +313,71 @@ report_every: 4
     study = optuna.load_study(study_name="diverge.scenario-0", storage=storage)
     states = {t.params["dqn.lr"]: t.state for t in study.trials}
     assert states == {1e30: optuna.trial.TrialState.FAIL, 0.0005: optuna.trial.TrialState.COMPLETE}
+
+
+def test_killed_worker_resumes_from_its_checkpoint(cluster: LocalCluster, tmp_path: Path) -> None:
+    import shutil
+
+    import torch
+
+    text = """\
+name: killed
+seeds: 2
+ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
+budget: {episodes: 80}
+metrics: {window: 5, eval_episodes: 1}
+space:
+  ae.latent_dim: {type: grid, values: [3]}
+baseline: false
+report_every: 5
+checkpoint_every: 10
+max_failures: 2
+"""
+    (tmp_path / "killed.yaml").write_text(text)
+    cmd = [
+        sys.executable,
+        "-m",
+        "aesweep.cli",
+        "run",
+        "killed.yaml",
+        "--storage-path",
+        "res",
+        "--address",
+        cluster.address,
+    ]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    exp = tmp_path / "res" / "killed" / "scenario-0"
+    deadline = time.time() + 300
+    pid = None
+    while time.time() < deadline and pid is None:
+        assert proc.poll() is None, "the sweep ended before a checkpoint"
+        time.sleep(0.05)
+        states = list(exp.glob("*/checkpoint_*/state.pt"))
+        results = list(exp.glob("*/result.json"))
+        if states and results and results[0].read_text().strip():
+            state_file = states[0]
+            shutil.copy(state_file, tmp_path / "state.pt")
+            trial_dir = state_file.parent.parent
+            first_line = (trial_dir / "result.json").read_text().splitlines()[0]
+            pid = json.loads(first_line)["pid"]
+    assert pid is not None, "no checkpoint in time"
+    os.kill(pid, signal.SIGKILL)  # the trial's worker process, mid-trial
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out.decode()[-3000:]
+
+    summary = json.loads((tmp_path / "res" / "killed" / "summary.json").read_text())
+    (trial,) = summary["trials"]
+    assert trial["status"] == "TERMINATED" and trial["finished_budget"]
+    assert trial["pid"] != pid  # it finished in a new worker
+    final = json.loads(sorted(trial_dir.glob("checkpoint_*/result.json"))[-1].read_text())
+    saved = torch.load(tmp_path / "state.pt", weights_only=True)
+    for k in range(2):
+        returns = final["per_seed"]["returns"][k]
+        assert len(returns) == 80  # no gap, no duplicate
+        done = len(saved["returns"][k])
+        assert returns[:done] == saved["returns"][k]  # the log before the kill is kept
+    episodes = [
+        json.loads(line)["episodes"]
+        for line in (trial_dir / "result.json").read_text().splitlines()
+    ]
+    assert episodes[-1] == 80 and max(episodes) == 80
