@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import re
 import threading
 import typing
@@ -163,6 +164,12 @@ class _OptunaSearch(OptunaSearch):
             return
         super().on_trial_complete(trial_id, result, error)
 
+    def on_trial_result(self, trial_id: str, result: dict[str, Any]) -> None:
+        # Intermediate values would only feed Optuna's pruner, which Ray fixes to NopPruner
+        # (ASHA stops trials here). After a driver crash, Tune may replay results of a trial
+        # that Optuna already closed, and Optuna refuses those.
+        return
+
 
 def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     s = optuna.samplers
@@ -293,6 +300,8 @@ def _run_scenario(
         watcher = threading.Thread(target=store_baseline, daemon=True)
         watcher.start()
 
+    # Save Tune's experiment state often: after a driver crash, resume starts from it.
+    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
     if (scenario_dir / "tuner.pkl").exists():
         trainable, _, _ = _make_tuner_parts(spec, index, exp_dir, baseline)
         tuner = tune.Tuner.restore(
@@ -302,6 +311,8 @@ def _run_scenario(
         trainable, tune_config, run_config = _make_tuner_parts(spec, index, exp_dir, baseline)
         tuner = tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
     tuner.fit()
+    if scenario_finished(spec, exp_dir, index):
+        close_orphans(exp_dir, spec, index)
     if not scenario_finished(spec, exp_dir, index):
         # Tune stops gracefully on Ctrl-C and returns; the experiment state is saved.
         raise SweepInterrupted(
@@ -309,6 +320,21 @@ def _run_scenario(
         )
     if watcher is not None:
         watcher.join()
+
+
+def close_orphans(exp_dir: Path, spec: SweepSpec, index: int) -> int:
+    """Mark Optuna trials still RUNNING after Tune finished as FAIL; return how many.
+
+    They are suggestions whose Tune trial was lost with a killed driver before Tune
+    saved its state; Tune asked again for a new suggestion in their place.
+    """
+    study = optuna.load_study(study_name=study_name(spec, index), storage=journal_storage(exp_dir))
+    closed = 0
+    for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        study._storage.set_trial_user_attr(trial._trial_id, "aesweep", "orphaned by a driver crash")
+        study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
+        closed += 1
+    return closed
 
 
 def start_sweep(spec_data: dict[str, Any], spec: SweepSpec, storage: Path, say: Printer) -> Path:

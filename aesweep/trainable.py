@@ -123,11 +123,19 @@ def train_trial(
             if not (checkpoint_every and done % checkpoint_every == 0):  # that one reports
                 tune.report({**running_metrics(p, config, done), **identity})
 
+    trial_files = _TrialStorage()
     # A diverged trial fails for good: Tune's retries are for crashed workers, and a
     # deterministic divergence would only diverge again.
-    marker = Path(tune.get_context().get_trial_dir()) / DIVERGED_FILE
-    if marker.exists():
-        raise DivergenceError(marker.read_text().strip())
+    diverged = trial_files.read(DIVERGED_FILE)
+    if diverged is not None:
+        raise DivergenceError(diverged.strip())
+    # A trial that finished before a driver crash may be handed back by a stale
+    # experiment state: report its final result again rather than run it twice.
+    finished = trial_files.final_result()
+    if finished is not None:
+        tune.report({**final_metrics(finished, baseline), **trial_files.identity()})
+        return
+
     resume = None
     checkpoint = tune.get_checkpoint()
     if checkpoint is not None:
@@ -147,13 +155,60 @@ def train_trial(
     try:
         result = run_arm(config, progress, checkpoint_every, save, resume)
     except DivergenceError as err:
-        marker.write_text(str(err))
+        trial_files.write(DIVERGED_FILE, str(err))
         raise
     metrics = {**final_metrics(result, baseline), **identity}
     with tempfile.TemporaryDirectory() as tmp:
         with open(os.path.join(tmp, RESULT_FILE), "w") as f:
             json.dump(json_safe(result), f)
         tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+
+
+class _TrialStorage:
+    """This trial's folder in the experiment storage (local, NFS or s3://, via pyarrow)."""
+
+    def __init__(self) -> None:
+        storage = tune.get_context().get_storage()
+        self.fs = storage.storage_filesystem
+        self.root = storage.trial_fs_path
+
+    def _path(self, name: str) -> str:
+        return f"{self.root}/{name}"
+
+    def read(self, name: str) -> str | None:
+        import pyarrow.fs
+
+        if self.fs.get_file_info(self._path(name)).type != pyarrow.fs.FileType.File:
+            return None
+        with self.fs.open_input_stream(self._path(name)) as f:
+            return f.read().decode()
+
+    def write(self, name: str, text: str) -> None:
+        with self.fs.open_output_stream(self._path(name)) as f:
+            f.write(text.encode())
+
+    def final_result(self) -> dict[str, Any] | None:
+        import pyarrow.fs
+
+        selector = pyarrow.fs.FileSelector(self.root, allow_not_found=True, recursive=True)
+        names = sorted(
+            info.path[len(self.root) + 1 :]
+            for info in self.fs.get_file_info(selector)
+            if info.path.endswith(f"/{RESULT_FILE}") and "/checkpoint_" in info.path
+        )
+        text = self.read(names[-1]) if names else None
+        return json.loads(text) if text else None
+
+    def identity(self) -> dict[str, Any]:
+        """node_id and pid of the worker that reported last (from Tune's result.json)."""
+        text = self.read("result.json") or ""
+        for line in reversed(text.splitlines()):
+            try:
+                last = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            return {"node_id": last.get("node_id"), "pid": last.get("pid")}
+        return {}
 
 
 def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:

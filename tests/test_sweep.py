@@ -381,3 +381,38 @@ max_failures: 2
         for line in (trial_dir / "result.json").read_text().splitlines()
     ]
     assert episodes[-1] == 80 and max(episodes) == 80
+
+
+def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res",
+           "--address", cluster.address]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    exp = tmp_path / "res" / "crash" / "scenario-0"
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list(exp.glob("*/checkpoint_*/result.json"))) < 2:
+        assert proc.poll() is None, "the sweep ended before it was killed"
+        time.sleep(0.2)
+    finished = {p: p.stat().st_mtime for p in exp.glob("*/checkpoint_*/result.json")}
+    assert len(finished) >= 2
+    proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
+    proc.wait(timeout=60)
+
+    resumed = aesweep("resume", "res/crash", "--address", cluster.address, cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "crash" / "summary.json").read_text())
+    assert summary["status_counts"] == {"TERMINATED": 4}
+    assert yaml.safe_load((tmp_path / "res" / "crash" / "best.yaml").read_text())["arm"] == "ae"
+    for path, mtime in finished.items():
+        assert path.stat().st_mtime == mtime  # finished trials were not run again
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(tmp_path / "res" / "crash" / "optuna.journal"))
+    )
+    study = optuna.load_study(study_name="crash.scenario-0", storage=storage)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert not [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING]
+    tune_params = sorted(json.dumps(t["params"], sort_keys=True) for t in summary["trials"])
+    optuna_params = sorted(json.dumps(t.params, sort_keys=True) for t in complete)
+    assert optuna_params == tune_params  # the same trials, no duplicates, none lost
