@@ -416,3 +416,50 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     tune_params = sorted(json.dumps(t["params"], sort_keys=True) for t in summary["trials"])
     optuna_params = sorted(json.dumps(t.params, sort_keys=True) for t in complete)
     assert optuna_params == tune_params  # the same trials, no duplicates, none lost
+
+
+def _rss_mib(pid: int) -> float | None:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return None
+    return int(status.split("VmRSS:")[1].split()[0]) / 1024
+
+
+@pytest.mark.slow
+def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = spec_text("load", samples=50, concurrent=2, episodes=2, sampler="random") + (
+        "baseline: false\nmetrics: {window: 2, eval_episodes: 0}\n"
+    ).replace("metrics: {window: 5, eval_episodes: 1}\n", "")
+    text = text.replace("metrics: {window: 5, eval_episodes: 1}\n", "")
+    (tmp_path / "load.yaml").write_text(text)
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "load.yaml", "--storage-path", "res",
+           "--address", cluster.address]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    samples: list[tuple[int, float]] = []
+    exp = tmp_path / "res" / "load" / "scenario-0"
+    while proc.poll() is None:
+        rss = _rss_mib(proc.pid)
+        done = len(list(exp.glob("*/checkpoint_*/result.json"))) if exp.exists() else 0
+        if rss is not None:
+            samples.append((done, rss))
+        time.sleep(1)
+    assert proc.returncode == 0, proc.stderr.read().decode()[-3000:] if proc.stderr else ""
+    summary = json.loads((tmp_path / "res" / "load" / "summary.json").read_text())
+    assert summary["num_trials"] == 50 and summary["status_counts"] == {"TERMINATED": 50}
+    assert len({t["trial_id"] for t in summary["trials"]}) == 50
+    from ray import tune as ray_tune
+
+    grid = ray_tune.ExperimentAnalysis(str(exp))
+    assert len(grid.trials) == 50
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(tmp_path / "res" / "load" / "optuna.journal"))
+    )
+    study = optuna.load_study(study_name="load.scenario-0", storage=storage)
+    assert len(study.trials) == 50
+    assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+    # The driver's memory stays flat: the second half of the run holds no more than the first.
+    early = [rss for done, rss in samples if 5 <= done < 25]
+    late = [rss for done, rss in samples if done >= 25]
+    assert early and late
+    assert max(late) < max(early) + 100, (max(early), max(late))
