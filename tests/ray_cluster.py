@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import contextlib
 import os
 import shutil
 import socket
@@ -42,6 +44,7 @@ class LocalCluster:
                 "--include-dashboard=true",
                 "--dashboard-host=127.0.0.1",
                 f"--dashboard-port={self.dashboard_port}",
+                f"--ray-client-server-port={free_port()}",
                 f"--temp-dir={temp_dir}",
                 "--disable-usage-stats",
             ],
@@ -70,7 +73,41 @@ class LocalCluster:
                 time.sleep(0.5)
         raise TimeoutError("the Ray dashboard did not come up")
 
+    def processes(self) -> list[int]:
+        """PIDs of this cluster: processes naming its temp dir or port, and their children.
+
+        (Ray's agents rename themselves, so only their parents show the markers.)
+        """
+        parents: dict[int, int] = {}
+        matched = set()
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit() or int(entry.name) == os.getpid():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ") + b" "
+            except OSError:
+                continue
+            pid = int(entry.name)
+            parents[pid] = int(stat.rsplit(")", 1)[1].split()[1])
+            if str(self.temp_dir).encode() in cmdline or f":{self.port} ".encode() in cmdline:
+                matched.add(pid)
+        grew = True
+        while grew:
+            children = {pid for pid, ppid in parents.items() if ppid in matched} - matched
+            grew = bool(children)
+            matched |= children
+        return sorted(matched)
+
     def stop(self) -> None:
-        subprocess.run(
-            [ray_bin(), "stop", "--force"], capture_output=True, env=self.env, timeout=120
-        )
+        """Stop this cluster only (`ray stop` would stop every Ray on the machine)."""
+        import signal
+
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for pid in self.processes():
+                with contextlib.suppress(OSError):
+                    os.kill(pid, sig)
+            deadline = time.time() + 4
+            while self.processes() and time.time() < deadline:
+                time.sleep(0.2)
+        shutil.rmtree(self.temp_dir, ignore_errors=True)
