@@ -268,14 +268,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_resume(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment).absolute()
-    enable_token_auth()
-    from aesweep import sweep
+    from aesweep import results
 
-    spec = sweep.load_experiment_spec(exp_dir)
-    finished = all(sweep.scenario_finished(spec, exp_dir, i) for i in range(len(spec.scenarios)))
+    spec = results.load_experiment_spec(exp_dir)
+    finished = all(results.scenario_finished(spec, exp_dir, i) for i in range(len(spec.scenarios)))
     if finished and (exp_dir / "summary.json").exists():
         print(f"{exp_dir}: the sweep already finished; nothing to resume")
         return 0
+    enable_token_auth()
+    from aesweep import sweep
+
     info = sweep.connect(args.address)
     print(sweep.dashboard_help(info["dashboard_url"]), flush=True)
     summary = sweep.run_experiment(exp_dir, print)
@@ -285,9 +287,9 @@ def cmd_resume(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment)
-    from aesweep import sweep
+    from aesweep import results
 
-    summary = sweep.summarize(exp_dir)
+    summary = results.summarize(exp_dir)
     objective = summary["objective"][0]["metric"]
     header = f"{'trial':<22}{'status':<12}{'episodes':>9}{objective:>24}{'gain':>8}  params"
     print(header)
@@ -318,11 +320,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     import yaml
 
     exp_dir = _experiment_dir(args.experiment)
-    from aesweep import sweep
+    from aesweep import results
 
-    spec = sweep.load_experiment_spec(exp_dir)
-    summary = sweep.summarize(exp_dir)
-    ranked = sweep.ranked_trials(spec, summary["trials"])[: args.top]
+    spec = results.load_experiment_spec(exp_dir)
+    summary = results.summarize(exp_dir)
+    ranked = results.ranked_trials(spec, summary["trials"])[: args.top]
     if not ranked:
         raise UsageError(f"{exp_dir}: no finished trial to export yet")
     configs = [t["trial_config"] for t in ranked]

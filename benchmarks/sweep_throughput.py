@@ -21,7 +21,7 @@ os.environ.setdefault("RAY_AUTH_MODE", "token")
 
 import ray
 
-from aesweep import sweep
+from aesweep import results, sweep
 from aesweep.space import sweep_spec_from_dict
 
 
@@ -42,7 +42,7 @@ def run(storage: Path, name: str, trials: int, episodes: int, concurrent: int) -
     start = time.perf_counter()
     summary = sweep.run_experiment(exp_dir, lambda _: None)
     wall = time.perf_counter() - start
-    trial_walls = [row["last"]["trial_wall_s"] for row in sweep._trial_rows(exp_dir, 0)]
+    trial_walls = [row["last"]["trial_wall_s"] for row in results._trial_rows(exp_dir, 0)]
     assert summary["status_counts"] == {"TERMINATED": trials}
     return {
         "concurrent": concurrent,

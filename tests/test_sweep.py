@@ -387,8 +387,17 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
     (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
-    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res",
-           "--address", cluster.address]
+    cmd = [
+        sys.executable,
+        "-m",
+        "aesweep.cli",
+        "run",
+        "space.yaml",
+        "--storage-path",
+        "res",
+        "--address",
+        cluster.address,
+    ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     exp = tmp_path / "res" / "crash" / "scenario-0"
     deadline = time.time() + 300
@@ -408,7 +417,9 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     for path, mtime in finished.items():
         assert path.stat().st_mtime == mtime  # finished trials were not run again
     storage = optuna.storages.JournalStorage(
-        optuna.storages.journal.JournalFileBackend(str(tmp_path / "res" / "crash" / "optuna.journal"))
+        optuna.storages.journal.JournalFileBackend(
+            str(tmp_path / "res" / "crash" / "optuna.journal")
+        )
     )
     study = optuna.load_study(study_name="crash.scenario-0", storage=storage)
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
@@ -433,8 +444,17 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
     ).replace("metrics: {window: 5, eval_episodes: 1}\n", "")
     text = text.replace("metrics: {window: 5, eval_episodes: 1}\n", "")
     (tmp_path / "load.yaml").write_text(text)
-    cmd = [sys.executable, "-m", "aesweep.cli", "run", "load.yaml", "--storage-path", "res",
-           "--address", cluster.address]
+    cmd = [
+        sys.executable,
+        "-m",
+        "aesweep.cli",
+        "run",
+        "load.yaml",
+        "--storage-path",
+        "res",
+        "--address",
+        cluster.address,
+    ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     samples: list[tuple[int, float]] = []
     exp = tmp_path / "res" / "load" / "scenario-0"
@@ -453,7 +473,9 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
     grid = ray_tune.ExperimentAnalysis(str(exp))
     assert len(grid.trials) == 50
     storage = optuna.storages.JournalStorage(
-        optuna.storages.journal.JournalFileBackend(str(tmp_path / "res" / "load" / "optuna.journal"))
+        optuna.storages.journal.JournalFileBackend(
+            str(tmp_path / "res" / "load" / "optuna.journal")
+        )
     )
     study = optuna.load_study(study_name="load.scenario-0", storage=storage)
     assert len(study.trials) == 50
