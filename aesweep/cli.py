@@ -346,6 +346,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    exp_dir = _experiment_dir(args.experiment)
+    out = Path(args.out) if args.out else exp_dir / "report"
+    check_writable_dir(out, "--out")
+    from aesweep.report import build_report
+
+    report = build_report(exp_dir, out, top=args.top)
+    print(f"wrote {report} and {len(list(out.glob('*.png')))} plots")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from aesweep import __version__
 
@@ -401,6 +412,12 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--format", choices=("yaml", "json"), default="yaml")
     export.add_argument("--top", type=int, default=1, help="how many configs (default 1)")
     export.set_defaults(func=cmd_export)
+
+    report = sub.add_parser("report", help="plots and a results table (also while it runs)")
+    report.add_argument("experiment", help="DIR/NAME of the sweep")
+    report.add_argument("--out", help="folder for report.md and PNGs (default DIR/NAME/report)")
+    report.add_argument("--top", type=int, default=5, help="configs per plot (default 5)")
+    report.set_defaults(func=cmd_report)
     return parser
 
 

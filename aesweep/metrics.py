@@ -33,7 +33,7 @@ METRIC_NAMES = (
 LOWER_IS_BETTER = {"episodes_to_threshold": True, "steps_to_threshold": True}
 
 
-def moving_average(returns: Sequence[float], window: int) -> np.ndarray:
+def moving_average(returns: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
     """moving_avg per episode; NaN where fewer than ``window`` episodes exist."""
     x = np.asarray(returns, dtype=np.float64)
     out = np.full(len(x), np.nan)

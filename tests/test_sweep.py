@@ -101,6 +101,27 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
         t["params"]["ae.latent_dim"] for t in summary["trials"]
     }
 
+    # The report: a table and plots that decode.
+    report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    import matplotlib.image
+
+    pngs = sorted((tmp_path / "report").glob("*.png"))
+    names = {p.name for p in pngs}
+    assert {
+        "returns_scenario0.png",
+        "losses_scenario0.png",
+        "autoencoder_loss.png",
+        "episodes_to_threshold_scenario0.png",
+        "optuna_history_scenario0.png",
+    } <= names
+    for png in pngs:
+        assert matplotlib.image.imread(png).shape[0] > 100
+    markdown = (tmp_path / "report" / "report.md").read_text()
+    assert "| base |" in markdown and markdown.count("| 0.01 |") == 3 + 1  # trials, baseline
+    for png in pngs:
+        assert f"({png.name})" in markdown
+
     # status reads the folder; a second sweep with the same baseline key reuses the baseline.
     status = aesweep("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "3 trials (3 terminated)" in status.stdout
