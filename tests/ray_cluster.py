@@ -33,6 +33,7 @@ class LocalCluster:
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = temp_dir
         self.env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+        self.workers: list[int] = []
         subprocess.run(
             [
                 ray_bin(),
@@ -52,6 +53,60 @@ class LocalCluster:
             env=self.env,
             timeout=120,
         )
+
+    def add_worker(self, num_cpus: int = 1) -> int:
+        """Start a worker node (its own raylet); returns its node manager port."""
+        port = free_port()
+        subprocess.run(
+            [
+                ray_bin(),
+                "start",
+                f"--address={self.address}",
+                f"--num-cpus={num_cpus}",
+                f"--node-manager-port={port}",
+                "--disable-usage-stats",
+            ],
+            check=True,
+            capture_output=True,
+            env={**self.env, "RAY_AUTH_MODE": "token"},
+            timeout=120,
+        )
+        self.workers.append(port)
+        return port
+
+    def kill_worker(self, node_manager_port: int) -> int:
+        """SIGKILL a worker node: its raylet and everything under it. Returns how many."""
+        import signal
+
+        marker = f"--node_manager_port={node_manager_port}".encode()
+        parents, roots = self._process_table()
+        victims = {pid for pid, cmdline in roots.items() if marker in cmdline}
+        grew = True
+        while grew:
+            children = {pid for pid, ppid in parents.items() if ppid in victims} - victims
+            grew = bool(children)
+            victims |= children
+        for pid in victims:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        return len(victims)
+
+    @staticmethod
+    def _process_table() -> tuple[dict[int, int], dict[int, bytes]]:
+        parents: dict[int, int] = {}
+        cmdlines: dict[int, bytes] = {}
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ") + b" "
+            except OSError:
+                continue
+            pid = int(entry.name)
+            parents[pid] = int(stat.rsplit(")", 1)[1].split()[1])
+            cmdlines[pid] = cmdline
+        return parents, cmdlines
 
     @property
     def dashboard_url(self) -> str:

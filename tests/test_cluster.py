@@ -1,0 +1,93 @@
+"""Sweeps on a real two-node Ray cluster on this machine (two raylets)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.ray_cluster import LocalCluster
+
+SPEC = """\
+name: {name}
+seeds: 2
+ae: {{max_steps: 100, dataset_size: 1000, validation_size: 200}}
+budget: {{episodes: {episodes}}}
+metrics: {{window: 5, eval_episodes: 1}}
+space:
+  ae.latent_dim: {{type: grid, values: [2, 5]}}
+search: {{max_concurrent: 2}}
+baseline: false
+report_every: 5
+checkpoint_every: 10
+"""
+
+
+@pytest.fixture()
+def two_nodes() -> Iterator[tuple[LocalCluster, int]]:
+    cluster = LocalCluster(Path("/tmp") / f"aesweep-ray2-{os.getpid()}", num_cpus=1)
+    try:
+        worker = cluster.add_worker(num_cpus=1)
+        yield cluster, worker
+    finally:
+        cluster.stop()
+
+
+def run_sweep(cluster: LocalCluster, tmp_path: Path, name: str, episodes: int) -> subprocess.Popen:
+    (tmp_path / f"{name}.yaml").write_text(SPEC.format(name=name, episodes=episodes))
+    cmd = [
+        sys.executable,
+        "-m",
+        "aesweep.cli",
+        "run",
+        f"{name}.yaml",
+        "--storage-path",
+        "res",
+        "--address",
+        cluster.address,
+    ]
+    return subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def test_trials_spread_over_both_nodes(two_nodes: tuple[LocalCluster, int], tmp_path: Path) -> None:
+    cluster, _ = two_nodes
+    proc = run_sweep(cluster, tmp_path, "spread", episodes=20)
+    out, _ = proc.communicate(timeout=400)
+    assert proc.returncode == 0, out.decode()[-3000:]
+    summary = json.loads((tmp_path / "res" / "spread" / "summary.json").read_text())
+    assert summary["status_counts"] == {"TERMINATED": 2}
+    # One CPU per node and two trials at once: each node ran one.
+    assert len({t["node_id"] for t in summary["trials"]}) == 2
+
+
+@pytest.mark.slow
+def test_killed_worker_node_loses_nothing(
+    two_nodes: tuple[LocalCluster, int], tmp_path: Path
+) -> None:
+    cluster, worker = two_nodes
+    proc = run_sweep(cluster, tmp_path, "nodekill", episodes=80)
+    exp = tmp_path / "res" / "nodekill" / "scenario-0"
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        assert proc.poll() is None, "the sweep ended before the node was killed"
+        if len(list(exp.glob("*/checkpoint_*/state.pt"))) >= 2:
+            break
+        time.sleep(0.1)
+    assert cluster.kill_worker(worker) > 0
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 0, out.decode()[-3000:]
+    summary = json.loads((tmp_path / "res" / "nodekill" / "summary.json").read_text())
+    assert summary["status_counts"] == {"TERMINATED": 2}
+    for trial in summary["trials"]:
+        assert trial["finished_budget"]
+        (final,) = sorted(exp.glob(f"*_{trial['trial_id']}_*/checkpoint_*/result.json"))[-1:]
+        result = json.loads(final.read_text())
+        assert [len(r) for r in result["per_seed"]["returns"]] == [80, 80]  # nothing lost
+    # The trial from the dead node finished on the head.
+    assert len({t["node_id"] for t in summary["trials"]}) == 1
