@@ -14,6 +14,7 @@ from typing import Any, NoReturn
 
 from aesweep.config import ConfigError, TrialConfig, load_trial_config
 from aesweep.jsonio import write_json_atomic
+from aesweep.metrics import format_stat
 
 
 class UsageError(Exception):
@@ -88,14 +89,6 @@ class _ProgressBar:
             self.bar = None
 
 
-def _fmt(stat: dict[str, Any] | None, digits: int = 1) -> str:
-    if not stat or stat.get("iqm") is None:
-        return "-"
-    ci = stat.get("ci95")
-    ci_text = f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else ""
-    return f"{stat['iqm']:.{digits}f}{ci_text}"
-
-
 def summary_table(result: dict[str, Any]) -> str:
     """A short text table: IQM [95 % CI] of each metric, per arm."""
     arms = [(result["arm"], result)]
@@ -111,7 +104,7 @@ def summary_table(result: dict[str, Any]) -> str:
     width = 24
     lines = ["metric (IQM [95% CI])".ljust(width) + "".join(f"{a:>30}" for a, _ in arms)]
     for name, digits in rows:
-        cells = "".join(f"{_fmt(r['aggregate'][name], digits):>30}" for _, r in arms)
+        cells = "".join(f"{format_stat(r['aggregate'][name], digits):>30}" for _, r in arms)
         lines.append(name.ljust(width) + cells)
     reached = "".join(
         f"{sum(r['per_seed']['reached'])}/{len(r['seeds'])}".rjust(30) for _, r in arms
@@ -121,7 +114,8 @@ def summary_table(result: dict[str, Any]) -> str:
         gain = result["gain"]
         p = gain["probability_of_improvement"]["episodes_to_threshold"]
         lines.append(
-            f"gain (baseline e2t / ae e2t): {_fmt(gain['aggregate'], 2)}; P(improvement) = {p:.2f}"
+            f"gain (baseline e2t / ae e2t): {format_stat(gain['aggregate'], 2)}; "
+            f"P(improvement) = {p:.2f}"
         )
     timing = result["timing"]
     lines.append(

@@ -137,3 +137,12 @@ def probability_of_improvement(
 def gains(baseline_e2t: Sequence[int], augmented_e2t: Sequence[int]) -> list[float]:
     """Per seed: baseline episodes_to_threshold / augmented episodes_to_threshold."""
     return [float(b) / float(a) for b, a in zip(baseline_e2t, augmented_e2t, strict=True)]
+
+
+def format_stat(stat: dict[str, Any] | None, digits: int = 1) -> str:
+    """``IQM [low, high]`` of an :func:`aggregate` result, or ``-``."""
+    if not stat or stat.get("iqm") is None:
+        return "-"
+    ci = stat.get("ci95")
+    ci_text = f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else ""
+    return f"{stat['iqm']:.{digits}f}{ci_text}"

@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from aesweep import results
-from aesweep.metrics import moving_average
+from aesweep.metrics import format_stat, moving_average
 
 
 def _final_result(exp_dir: Path, trial: dict[str, Any]) -> dict[str, Any] | None:
@@ -44,14 +44,6 @@ def _band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
         return mean, mean, mean
     half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
     return mean, mean - half, mean + half
-
-
-def _fmt(stat: dict[str, Any] | None, digits: int = 1) -> str:
-    if not stat or stat.get("iqm") is None:
-        return "-"
-    ci = stat.get("ci95")
-    ci_text = f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else ""
-    return f"{stat['iqm']:.{digits}f}{ci_text}"
 
 
 def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
@@ -228,11 +220,11 @@ def _markdown(
         m = t["metrics"]
         result = full.get(t["trial_id"])
         if result is not None:
-            e2t = _fmt(result["aggregate"]["episodes_to_threshold"])
+            e2t = format_stat(result["aggregate"]["episodes_to_threshold"])
         else:
             e2t = _num(m.get("episodes_to_threshold"))
         lines.append(
-            f"| {rank} | {t['obs_noise_std']:g} | {_label(t)} | {e2t} | {_fmt(gain, 2)} | "
+            f"| {rank} | {t['obs_noise_std']:g} | {_label(t)} | {e2t} | {format_stat(gain, 2)} | "
             f"{_num(gain.get('probability_of_improvement'), 2)} | {_num(m.get('final_return'))} | "
             f"{_num(m.get('eval_return'))} |"
         )
@@ -240,8 +232,8 @@ def _markdown(
         agg = b.get("aggregate") or {}
         lines.append(
             f"| base | {b['obs_noise_std']:g} | baseline DQN "
-            f"| {_fmt(agg.get('episodes_to_threshold'))} | | "
-            f"| {_fmt(agg.get('final_return'))} | {_fmt(agg.get('eval_return'))} |"
+            f"| {format_stat(agg.get('episodes_to_threshold'))} | | "
+            f"| {format_stat(agg.get('final_return'))} | {format_stat(agg.get('eval_return'))} |"
         )
     lines.append("")
     for title, name in plots:

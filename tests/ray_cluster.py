@@ -79,13 +79,8 @@ class LocalCluster:
         import signal
 
         marker = f"--node_manager_port={node_manager_port}".encode()
-        parents, roots = self._process_table()
-        victims = {pid for pid, cmdline in roots.items() if marker in cmdline}
-        grew = True
-        while grew:
-            children = {pid for pid, ppid in parents.items() if ppid in victims} - victims
-            grew = bool(children)
-            victims |= children
+        parents, cmdlines = self._process_table()
+        victims = _with_descendants({p for p, c in cmdlines.items() if marker in c}, parents)
         for pid in victims:
             with contextlib.suppress(OSError):
                 os.kill(pid, signal.SIGKILL)
@@ -132,26 +127,14 @@ class LocalCluster:
 
         (Ray's agents rename themselves, so only their parents show the markers.)
         """
-        parents: dict[int, int] = {}
-        matched = set()
-        for entry in Path("/proc").iterdir():
-            if not entry.name.isdigit() or int(entry.name) == os.getpid():
-                continue
-            try:
-                stat = (entry / "stat").read_text()
-                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ") + b" "
-            except OSError:
-                continue
-            pid = int(entry.name)
-            parents[pid] = int(stat.rsplit(")", 1)[1].split()[1])
-            if str(self.temp_dir).encode() in cmdline or f":{self.port} ".encode() in cmdline:
-                matched.add(pid)
-        grew = True
-        while grew:
-            children = {pid for pid, ppid in parents.items() if ppid in matched} - matched
-            grew = bool(children)
-            matched |= children
-        return sorted(matched)
+        parents, cmdlines = self._process_table()
+        markers = (str(self.temp_dir).encode(), f":{self.port} ".encode())
+        roots = {
+            pid
+            for pid, cmdline in cmdlines.items()
+            if pid != os.getpid() and any(m in cmdline for m in markers)
+        }
+        return sorted(_with_descendants(roots, parents))
 
     def stop(self) -> None:
         """Stop this cluster only (`ray stop` would stop every Ray on the machine)."""
@@ -165,3 +148,12 @@ class LocalCluster:
             while self.processes() and time.time() < deadline:
                 time.sleep(0.2)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+def _with_descendants(roots: set[int], parents: dict[int, int]) -> set[int]:
+    found = set(roots)
+    while True:
+        children = {pid for pid, ppid in parents.items() if ppid in found} - found
+        if not children:
+            return found
+        found |= children
