@@ -15,6 +15,7 @@ from typing import Any, NoReturn
 from aesweep.config import ConfigError, TrialConfig, load_trial_config
 from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import format_stat
+from aesweep.results import SweepError, SweepInterrupted
 
 
 class UsageError(Exception):
@@ -429,11 +430,11 @@ def main(argv: list[str] | None = None) -> int:
         _fail(1, f"{err.strerror or err}: {err.filename}" if err.filename else str(err))
     except KeyboardInterrupt:
         _fail(130, "interrupted")
+    except SweepInterrupted as err:
+        _fail(130, str(err))
+    except SweepError as err:
+        _fail(1, str(err))
     except Exception as err:
-        if type(err).__name__ == "SweepInterrupted":
-            _fail(130, str(err))
-        if type(err).__name__ == "SweepError":
-            _fail(1, str(err))
         if os.environ.get("AESWEEP_DEBUG"):
             raise
         _fail(1, f"{type(err).__name__}: {err}")

@@ -99,7 +99,6 @@ def train_dqn(
     obs_dim, n_actions = env_dims(config.scenario.env_id)
     augment = _Augment(encoder)
     in_dim = obs_dim + augment.latent_dim
-    torch.set_grad_enabled(True)
 
     # Environments: each with its own noise stream and reset seed.
     envs = [make_env(config.scenario, stream(s, "obs_noise")) for s in seeds]

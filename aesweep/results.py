@@ -18,12 +18,21 @@ import numpy as np
 import aesweep
 from aesweep.config import TrialConfig
 from aesweep.jsonio import write_json_atomic
-from aesweep.metrics import aggregate, gains, probability_of_improvement
+from aesweep.metrics import METRIC_NAMES, aggregate, gains, probability_of_improvement
 from aesweep.seeding import stream
 from aesweep.space import SweepSpec, sweep_spec_from_dict
 from aesweep.yamlio import load_yaml_mapping
 
 RESULT_FILE = "result.json"  # a finished trial's full result, in its final checkpoint
+
+
+class SweepError(RuntimeError):
+    """A sweep could not run or finish (a short reason for the user)."""
+
+
+class SweepInterrupted(SweepError):
+    """The sweep stopped before every trial finished (Ctrl-C); `aesweep resume` continues."""
+
 
 SPEC_FILE = "spec.yaml"
 JOURNAL_FILE = "optuna.journal"
@@ -238,12 +247,7 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
 
 
 _REPORTED = (
-    "episodes_to_threshold",
-    "steps_to_threshold",
-    "reached",
-    "auc",
-    "final_return",
-    "eval_return",
+    *METRIC_NAMES,
     "moving_avg",
     "gain",
     "probability_of_improvement",

@@ -34,6 +34,8 @@ from aesweep.results import (
     SPEC_FILE,
     SUMMARY_FILE,
     BaselineCache,
+    SweepError,
+    SweepInterrupted,
     baseline_key,
     load_experiment_spec,
     scenario_finished,
@@ -44,14 +46,6 @@ from aesweep.space import ParamSpec, SweepSpec
 from aesweep.trainable import baseline_task, train_trial
 
 Printer = Callable[[str], None]
-
-
-class SweepError(RuntimeError):
-    """A sweep could not run or finish (a short reason for the user)."""
-
-
-class SweepInterrupted(SweepError):
-    """The sweep stopped before every trial finished (Ctrl-C); `aesweep resume` continues."""
 
 
 # ---------------------------------------------------------------------------
