@@ -24,7 +24,7 @@ import torch
 
 from aesweep.config import TrialConfig
 from aesweep.env import env_dims, make_env
-from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, soft_update
+from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views, soft_update
 from aesweep.seeding import BlockStream, int_seed, resume_reset_seed, stream, torch_generator
 
 
@@ -58,20 +58,17 @@ class DQNRun:
 
 
 class _Augment:
-    """Maps noisy observations (n, obs_dim) of given agents to Q inputs (n, in_dim)."""
+    """Maps noisy observations (n, obs_dim) of given agents to Q inputs (n, in_dim), in NumPy."""
 
     def __init__(self, encoder: Layers | None) -> None:
-        self.encoder = encoder
+        self.encoder = None if encoder is None else numpy_views(encoder)
         self.latent_dim = 0 if encoder is None else encoder[-1].shape[-1]
 
-    @torch.no_grad()
-    def __call__(self, obs: np.ndarray, agents: list[int] | None = None) -> torch.Tensor:
-        x = torch.from_numpy(obs)
+    def __call__(self, obs: np.ndarray, agents: list[int] | None = None) -> np.ndarray:
         if self.encoder is None:
-            return x
-        layers = self.encoder if agents is None else [t[agents] for t in self.encoder]
-        z = StackedMLP.forward(layers, x.unsqueeze(1)).squeeze(1)
-        return torch.cat([x, z], dim=1)
+            return obs
+        layers = self.encoder if agents is None else [a[agents] for a in self.encoder]
+        return np.concatenate([obs, StackedMLP.forward_rows(layers, obs)], axis=1)
 
 
 def train_dqn(
@@ -112,6 +109,7 @@ def train_dqn(
     online = qnet.init([torch_generator(s, "q_init") for s in seeds], requires_grad=True)
     target = detached(online)
     adam = StackedAdam(online, dqn.lr)
+    online_rows = numpy_views(online)  # for acting, one row per agent
 
     # Replay: one row per transition, [s, a, r, terminated, s'], for every agent at once.
     # Every active agent adds one row per step, so all active agents share `size` and `pos`.
@@ -120,6 +118,7 @@ def train_dqn(
     # Touched up front (fill_), so a trial that fits in memory at its start fits to its end.
     replay = torch.empty(k_agents, dqn.buffer_size, width).fill_(0.0)
     replay_flat = replay.view(-1, width)  # gathers use index_select on this
+    replay_rows = replay.numpy()  # the same memory; one row per agent is written per step
     agent_offsets = (torch.arange(k_agents) * dqn.buffer_size).unsqueeze(1)
     size = pos = 0
     explore = BlockStream([stream(s, "exploration") for s in seeds], per_draw=2)
@@ -207,32 +206,30 @@ def train_dqn(
         explore_now = draw[:, 0] < eps
         actions = (draw[:, 1] * n_actions).astype(np.int64)
         if not explore_now.all():
-            with torch.no_grad():
-                greedy = qnet.forward(online, current.unsqueeze(1)).squeeze(1).argmax(-1)
-            actions = np.where(explore_now, actions, greedy.numpy())
+            greedy = StackedMLP.forward_rows(online_rows, current).argmax(-1)
+            actions = np.where(explore_now, actions, greedy)
 
         # Step every active agent's environment.
         next_obs = np.zeros((k_agents, obs_dim), dtype=np.float32)
         scalars = np.zeros((k_agents, 3), dtype=np.float32)  # action, reward, terminated
         scalars[:, 0] = actions
         ended = []
+        action_ints = actions.tolist()  # Python ints: what env.step checks fastest
         for k in active:
-            obs, reward, terminated, truncated, _ = envs[k].step(int(actions[k]))
+            obs, reward, terminated, truncated, _ = envs[k].step(action_ints[k])
             next_obs[k] = obs
             scalars[k, 1] = reward
             scalars[k, 2] = terminated
             if terminated or truncated:
                 ended.append(k)
         following = augment(next_obs)
-        row = torch.cat([current, torch.from_numpy(scalars), following], dim=1)
-        if len(active) == k_agents:
-            replay[:, pos] = row
-        else:
-            replay[active, pos] = row[active]
+        row = np.concatenate([current, scalars, following], axis=1)
+        stepped = slice(None) if len(active) == k_agents else active
+        replay_rows[stepped, pos] = row[stepped]
         pos = (pos + 1) % dqn.buffer_size
         size = min(size + 1, dqn.buffer_size)
-        ep_return[active] += scalars[active, 1]
-        ep_steps[active] += 1
+        ep_return[stepped] += scalars[stepped, 1]
+        ep_steps[stepped] += 1
         step += 1
         current = following
 
@@ -319,11 +316,12 @@ def evaluate_greedy(config: TrialConfig, q_layers: Layers, augment: _Augment) ->
     envs = [make_env(config.scenario, stream(s, "eval_noise")) for s in seeds]
     first = [env.reset(seed=int_seed(s, "eval_env"))[0] for env, s in zip(envs, seeds, strict=True)]
     obs = np.stack(first).astype(np.float32)
+    q_rows = numpy_views(q_layers)
     returns: list[list[float]] = [[] for _ in seeds]
     ep_return = np.zeros(len(seeds))
     active = list(range(len(seeds)))
     while active:
-        actions = StackedMLP.forward(q_layers, augment(obs).unsqueeze(1)).squeeze(1).argmax(-1)
+        actions = StackedMLP.forward_rows(q_rows, augment(obs)).argmax(-1)
         for k in list(active):
             o, reward, terminated, truncated, _ = envs[k].step(int(actions[k]))
             ep_return[k] += float(reward)

@@ -54,11 +54,30 @@ class GaussianObservationNoise(
         return observation + self._block[self._cursor - 1]
 
 
+class FastDiscrete(gym.spaces.Discrete):
+    """Discrete, with a fast path in ``contains`` for Python ints.
+
+    LunarLander asserts ``action_space.contains(action)`` on every step, and gymnasium's
+    ``Discrete.contains`` builds ``np.iinfo`` each call: about 7 µs, a tenth of a step.
+    A Python int is checked against the range directly; anything else takes the original
+    path, so the answer is the same for every input.
+    """
+
+    def contains(self, x: Any) -> bool:
+        if type(x) is int:
+            return bool(self.start <= x < self.start + self.n)
+        return super().contains(x)
+
+
 def make_env(scenario: ScenarioConfig, noise_rng: np.random.Generator) -> gym.Env[np.ndarray, Any]:
     """The scenario's environment with σ_env observation noise from ``noise_rng``."""
     # The passive checker only inspects the first steps; the wrapped env passes check_env
     # in the tests, so skip it here rather than pay for it in every trial.
     env = gym.make(scenario.env_id, disable_env_checker=True)
+    base = env.unwrapped
+    space = base.action_space
+    if type(space) is gym.spaces.Discrete:  # exactly Discrete: a subclass may mean more
+        base.action_space = FastDiscrete(int(space.n), start=int(space.start), dtype=space.dtype)
     return GaussianObservationNoise(env, scenario.obs_noise_std, noise_rng)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 Layers = list[torch.Tensor]
@@ -45,6 +46,21 @@ class StackedMLP:
         return x
 
     @staticmethod
+    def forward_rows(layers: list[np.ndarray], x: np.ndarray) -> np.ndarray:
+        """One input row per agent, in NumPy: x (K, in) -> (K, out).
+
+        For acting, one step at a time: at this size a NumPy matmul costs a third of a
+        torch op's dispatch, and ``t.detach().numpy()`` views follow in-place updates.
+        """
+        n = len(layers) // 2
+        h = x[:, None, :]
+        for i in range(n):
+            h = np.matmul(h, layers[2 * i]) + layers[2 * i + 1]
+            if i < n - 1:
+                np.maximum(h, 0.0, out=h)
+        return h[:, 0, :]
+
+    @staticmethod
     def forward_with_masks(layers: Layers, x: torch.Tensor) -> tuple[torch.Tensor, Layers]:
         """Like forward, also returning each hidden layer's ReLU mask (for Jacobians)."""
         n = len(layers) // 2
@@ -56,6 +72,11 @@ class StackedMLP:
                 masks.append(mask)
                 x = x * mask
         return x, masks
+
+
+def numpy_views(layers: Layers) -> list[np.ndarray]:
+    """NumPy arrays sharing memory with the layers: they see every in-place update."""
+    return [t.detach().numpy() for t in layers]
 
 
 def detached(layers: Layers) -> Layers:

@@ -47,6 +47,9 @@ from aesweep.trainable import baseline_task, train_trial
 
 Printer = Callable[[str], None]
 
+# Times a scenario is restored in-process after Ray killed a trial's worker.
+MAX_RESTORES = 3
+
 
 # ---------------------------------------------------------------------------
 # Ray
@@ -258,15 +261,28 @@ def _run_scenario(
 
     # Save Tune's experiment state often: after a driver crash, resume starts from it.
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
-    if (scenario_dir / "tuner.pkl").exists():
-        trainable, _, _ = _make_tuner_parts(spec, index, exp_dir, baseline)
-        tuner = tune.Tuner.restore(
-            str(scenario_dir), trainable, resume_unfinished=True, resume_errored=True
-        )
-    else:
-        trainable, tune_config, run_config = _make_tuner_parts(spec, index, exp_dir, baseline)
-        tuner = tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
-    tuner.fit()
+    trainable, tune_config, run_config = _make_tuner_parts(spec, index, exp_dir, baseline)
+    for restores in range(MAX_RESTORES + 1):
+        if (scenario_dir / "tuner.pkl").exists():
+            tuner = tune.Tuner.restore(
+                str(scenario_dir), trainable, resume_unfinished=True, resume_errored=True
+            )
+        else:
+            tuner = tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
+        try:
+            tuner.fit()
+            break
+        except RuntimeError as error:
+            cause = error.__cause__
+            # Tune 2.60 handles a dead trial actor, but a worker that Ray itself killed
+            # (its memory monitor: OutOfMemoryError) stops the whole Tuner instead.
+            # The experiment state on disk is good, so carry on from it, as `resume` does.
+            if not isinstance(cause, ray.exceptions.RayError) or restores == MAX_RESTORES:
+                raise
+            say(
+                f"scenario {index}: Ray killed a trial's worker ({type(cause).__name__}); "
+                f"continuing from the saved state (restore {restores + 1} of {MAX_RESTORES})"
+            )
     if scenario_finished(spec, exp_dir, index):
         close_orphans(exp_dir, spec, index)
     if not scenario_finished(spec, exp_dir, index):

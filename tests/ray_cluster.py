@@ -27,12 +27,14 @@ def ray_bin() -> str:
 class LocalCluster:
     """A head node (with dashboard) and optional worker nodes on this machine."""
 
-    def __init__(self, temp_dir: Path, num_cpus: int = 2) -> None:
+    def __init__(
+        self, temp_dir: Path, num_cpus: int = 2, env: dict[str, str] | None = None
+    ) -> None:
         self.port = free_port()
         self.dashboard_port = free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = temp_dir
-        self.env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+        self.env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **(env or {})}
         self.workers: list[int] = []
         subprocess.run(
             [

@@ -5,7 +5,7 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 from aesweep.config import ScenarioConfig
-from aesweep.env import GaussianObservationNoise, make_env
+from aesweep.env import FastDiscrete, GaussianObservationNoise, make_env
 
 
 def test_noisy_lunar_lander_passes_check_env() -> None:
@@ -38,6 +38,14 @@ def test_zero_noise_is_the_clean_env() -> None:
     clean = gym.make("LunarLander-v3")
     np.testing.assert_array_equal(noisy.reset(seed=3)[0], clean.reset(seed=3)[0])
     np.testing.assert_array_equal(noisy.step(2)[0], clean.step(2)[0])
+
+
+def test_fast_discrete_answers_as_discrete() -> None:
+    fast, ref = FastDiscrete(4, start=1), gym.spaces.Discrete(4, start=1)
+    probes = [0, 1, 4, 5, -1, 2**70, True, 2.0, np.int64(2), np.int32(9), np.array(3), "2"]
+    assert [fast.contains(x) for x in probes] == [ref.contains(x) for x in probes]
+    env = make_env(ScenarioConfig(), np.random.default_rng(0))
+    assert type(env.unwrapped.action_space) is FastDiscrete and env.action_space == ref.__class__(4)
 
 
 def test_truncation_and_termination_stay_apart() -> None:

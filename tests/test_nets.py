@@ -1,8 +1,9 @@
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-from aesweep.nets import StackedAdam, StackedMLP, soft_update
+from aesweep.nets import StackedAdam, StackedMLP, numpy_views, soft_update
 
 
 def gens(k: int) -> list[torch.Generator]:
@@ -24,6 +25,18 @@ def test_forward_matches_per_agent_linear_layers() -> None:
             lin2.bias.copy_(layers[3][k, 0])
         ref = lin2(torch.relu(lin1(x[k])))
         torch.testing.assert_close(out[k], ref)
+
+
+def test_numpy_row_forward_matches_forward_and_follows_updates() -> None:
+    mlp = StackedMLP((6, 9, 9, 4))
+    layers = mlp.init(gens(3), requires_grad=True)
+    rows = numpy_views(layers)
+    x = torch.randn(3, 6)
+    out = mlp.forward(layers, x.unsqueeze(1)).squeeze(1).detach().numpy()
+    np.testing.assert_allclose(StackedMLP.forward_rows(rows, x.numpy()), out, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        layers[-1].add_(1.0)  # in place, as the optimiser updates
+    np.testing.assert_allclose(StackedMLP.forward_rows(rows, x.numpy()), out + 1.0, rtol=1e-5)
 
 
 def test_init_is_per_agent_and_reproducible() -> None:

@@ -404,6 +404,79 @@ max_failures: 2
     assert episodes[-1] == 80 and max(episodes) == 80
 
 
+def _available_bytes() -> int:
+    for line in Path("/proc/meminfo").read_text().splitlines():
+        if line.startswith("MemAvailable:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError("no MemAvailable in /proc/meminfo")
+
+
+def test_worker_killed_by_rays_memory_monitor_is_restored(tmp_path: Path) -> None:
+    """Real memory pressure: Ray's monitor kills the trial's worker; the sweep carries on.
+
+    Tune 2.60 stops the whole Tuner on such a kill (OutOfMemoryError is not an actor
+    error to it); the driver restores from the saved state in-process.
+    """
+    import numpy as np
+
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    gib = 2**30
+    # The monitor fires 3 GiB above today's use; the test then takes 5 GiB for a moment.
+    threshold = (total - _available_bytes() + 3 * gib) / total
+    assert threshold < 0.9, "not enough free memory on this machine for the test"
+    cluster = LocalCluster(
+        Path("/tmp") / f"aesweep-ray-oom-{os.getpid()}",
+        env={"RAY_memory_usage_threshold": f"{threshold:.4f}"},
+    )
+    try:
+        text = """\
+name: oom
+seeds: 2
+ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
+budget: {episodes: 120}
+metrics: {window: 5, eval_episodes: 1}
+space:
+  ae.latent_dim: {type: grid, values: [3]}
+baseline: false
+report_every: 5
+checkpoint_every: 10
+"""
+        (tmp_path / "oom.yaml").write_text(text)
+        log = tmp_path / "driver.log"
+        cmd = [sys.executable, "-m", "aesweep.cli", "run", "oom.yaml", "--storage-path", "res"]
+        cmd += ["--address", cluster.address]
+        with log.open("wb") as out:
+            proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+        exp = tmp_path / "res" / "oom" / "scenario-0"
+        deadline = time.time() + 300
+        pid = None
+        while time.time() < deadline and pid is None:
+            assert proc.poll() is None, log.read_text()[-3000:]
+            time.sleep(0.05)
+            results = [r for r in exp.glob("*/result.json") if r.read_text().strip()]
+            if results and list(exp.glob("*/checkpoint_*/state.pt")):
+                pid = json.loads(results[0].read_text().splitlines()[0])["pid"]
+        assert pid is not None, "no checkpoint in time"
+        ballast = np.ones(5 * gib // 8)  # touched: resident
+        try:
+            while time.time() < deadline and Path(f"/proc/{pid}").exists():
+                time.sleep(0.05)
+        finally:
+            del ballast
+        assert not Path(f"/proc/{pid}").exists(), "Ray's memory monitor did not kill the trial"
+        proc.wait(timeout=300)
+        output = log.read_text()
+        assert proc.returncode == 0, output[-3000:]
+        assert "continuing from the saved state (restore 1 of 3)" in output
+        summary = json.loads((tmp_path / "res" / "oom" / "summary.json").read_text())
+        (trial,) = summary["trials"]
+        assert trial["status"] == "TERMINATED" and trial["pid"] != pid
+        final = json.loads(sorted(exp.glob("*/checkpoint_*/result.json"))[-1].read_text())
+        assert [len(r) for r in final["per_seed"]["returns"]] == [120, 120]
+    finally:
+        cluster.stop()
+
+
 def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
