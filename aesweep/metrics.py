@@ -90,6 +90,12 @@ def seed_metrics(
     )
 
 
+def early_return(returns: Sequence[float], episodes: int) -> float:
+    """Mean return over the first ``episodes`` episodes: how good the early curve is."""
+    x = np.asarray(returns[:episodes], dtype=np.float64)
+    return float(x.mean()) if x.size else math.nan
+
+
 def iqm(values: Sequence[float] | np.ndarray) -> float:
     """Interquartile mean: the 25 % trimmed mean."""
     return float(stats.trim_mean(np.asarray(values, dtype=np.float64), 0.25))

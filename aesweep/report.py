@@ -17,7 +17,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from aesweep import results
-from aesweep.metrics import format_stat, moving_average
+from aesweep.metrics import aggregate, early_return, format_stat, moving_average
+from aesweep.seeding import stream
 
 
 def _final_result(exp_dir: Path, trial: dict[str, Any]) -> dict[str, Any] | None:
@@ -56,10 +57,14 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     full = {t["trial_id"]: r for t in ranked if (r := _final_result(exp_dir, t)) is not None}
     window = spec.trial.metrics.window
     plots: list[tuple[str, str]] = []
+    baselines = {
+        index: cache.get(results.baseline_key(spec.scenario_trial(sigma)))
+        for index, sigma in enumerate(spec.scenarios)
+    }
 
     for index, sigma in enumerate(spec.scenarios):
         shown = [t for t in ranked if t["scenario"] == index and t["trial_id"] in full][:top]
-        baseline = cache.get(results.baseline_key(spec.scenario_trial(sigma)))
+        baseline = baselines[index]
         arms = [(_label(t), full[t["trial_id"]]) for t in shown]
         if baseline is not None:
             arms.append(("baseline", baseline))
@@ -137,7 +142,8 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
 
     plots += _optuna_plots(exp_dir, spec, out_dir)
     report = out_dir / "report.md"
-    report.write_text(_markdown(spec, summary, ranked, full, plots))
+    early = _early_advantage(spec, ranked, full, baselines)
+    report.write_text(_markdown(spec, summary, ranked, full, plots, early))
     return report
 
 
@@ -192,12 +198,34 @@ def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, st
     return out
 
 
+def _early_advantage(
+    spec: Any,
+    ranked: list[dict[str, Any]],
+    full: dict[str, dict[str, Any]],
+    baselines: dict[int, dict[str, Any] | None],
+) -> dict[str, dict[str, Any]]:
+    """Per trial: augmented minus baseline mean return over the first quarter of the
+    budget, paired by seed, aggregated (IQM and its CI). The paper's claim is about
+    this early part of the curve."""
+    episodes = max(1, spec.trial.budget.episodes // 4)
+    out = {}
+    for t in ranked:
+        result, baseline = full.get(t["trial_id"]), baselines.get(t["scenario"])
+        if result is None or baseline is None:
+            continue
+        pairs = zip(result["per_seed"]["returns"], baseline["per_seed"]["returns"], strict=True)
+        diffs = [early_return(a, episodes) - early_return(b, episodes) for a, b in pairs]
+        out[t["trial_id"]] = aggregate(diffs, stream(spec.trial.seed, "bootstrap"))
+    return out
+
+
 def _markdown(
     spec: Any,
     summary: dict[str, Any],
     ranked: list[dict[str, Any]],
     full: dict[str, dict[str, Any]],
     plots: list[tuple[str, str]],
+    early: dict[str, dict[str, Any]],
 ) -> str:
     lines = [f"# Sweep `{spec.name}`", ""]
     running = summary["num_trials"] - len(ranked)
@@ -207,13 +235,14 @@ def _markdown(
         + (f"; {running} not finished are left out" if running else "")
         + f". Objective: {spec.objectives[0].mode} {spec.objectives[0].metric}. "
         "IQM over seeds with its 95 % bootstrap CI; gain = baseline episodes to threshold / "
-        "augmented, per seed."
+        "augmented, per seed; early Δ = augmented minus baseline mean return over the first "
+        f"{max(1, spec.trial.budget.episodes // 4)} episodes, per seed."
     )
     lines += [
         "",
         "| rank | σ_env | config | episodes to threshold | gain | P(improvement) "
-        "| final return | eval return |",
-        "|---:|---:|---|---|---|---:|---:|---:|",
+        "| early Δ return | final return | eval return |",
+        "|---:|---:|---|---|---|---:|---|---:|---:|",
     ]
     for rank, t in enumerate(ranked, 1):
         gain = t.get("gain") or {}
@@ -225,14 +254,15 @@ def _markdown(
             e2t = _num(m.get("episodes_to_threshold"))
         lines.append(
             f"| {rank} | {t['obs_noise_std']:g} | {_label(t)} | {e2t} | {format_stat(gain, 2)} | "
-            f"{_num(gain.get('probability_of_improvement'), 2)} | {_num(m.get('final_return'))} | "
+            f"{_num(gain.get('probability_of_improvement'), 2)} | "
+            f"{format_stat(early.get(t['trial_id']))} | {_num(m.get('final_return'))} | "
             f"{_num(m.get('eval_return'))} |"
         )
     for b in summary["baselines"]:
         agg = b.get("aggregate") or {}
         lines.append(
             f"| base | {b['obs_noise_std']:g} | baseline DQN "
-            f"| {format_stat(agg.get('episodes_to_threshold'))} | | "
+            f"| {format_stat(agg.get('episodes_to_threshold'))} | | | "
             f"| {format_stat(agg.get('final_return'))} | {format_stat(agg.get('eval_return'))} |"
         )
     lines.append("")

@@ -7,6 +7,7 @@ import pytest
 
 from aesweep.metrics import (
     aggregate,
+    early_return,
     gains,
     iqm,
     moving_average,
@@ -74,3 +75,9 @@ def test_probability_of_improvement_by_hand() -> None:
 
 def test_gains() -> None:
     assert gains([600, 300], [300, 600]) == [2.0, 0.5]
+
+
+def test_early_return_by_hand() -> None:
+    assert early_return([-100.0, 0.0, 100.0, 250.0], 2) == -50.0
+    assert early_return([10.0], 5) == 10.0  # fewer episodes than asked: all of them
+    assert math.isnan(early_return([], 3))

@@ -119,6 +119,8 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
         assert matplotlib.image.imread(png).shape[0] > 100
     markdown = (tmp_path / "report" / "report.md").read_text()
     assert "| base |" in markdown and markdown.count("| 0.01 |") == 3 + 1  # trials, baseline
+    rows = [r.split("|") for r in markdown.splitlines() if r.startswith(("| 1 ", "| 2 ", "| 3 "))]
+    assert len(rows) == 3 and all(r[7].strip() not in ("", "-") for r in rows)  # early Δ
     for png in pngs:
         assert f"({png.name})" in markdown
 
