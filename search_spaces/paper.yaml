@@ -1,8 +1,8 @@
 # The paper's experiment: latent sizes 2, 4 and 12 at λ = 1e-4, σ = 0.01, under
 # σ_env = 0.01, each against the paired DQN baseline on the same 8 seeds, 1000 episodes.
 # Answers: does any latent size reach the threshold in fewer episodes than the baseline?
-# 3 trials + 1 baseline, each about 15-20 minutes of one core here: about 40 minutes on
-# 2 cores.
+# 3 trials + 1 baseline, each about 20 minutes of one core here: about 50 minutes on
+# 2 cores (measured: docs/results.md).
 name: paper
 seed: 0
 seeds: 8

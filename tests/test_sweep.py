@@ -423,8 +423,9 @@ def test_worker_killed_by_rays_memory_monitor_is_restored(tmp_path: Path) -> Non
 
     total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     gib = 2**30
-    # The monitor fires 3 GiB above today's use; the test then takes 5 GiB for a moment.
-    threshold = (total - _available_bytes() + 3 * gib) / total
+    # The monitor fires 6 GiB above today's use (the new cluster, the driver and the trial
+    # take about 2 of those); the test then takes what it needs to cross it, for a moment.
+    threshold = (total - _available_bytes() + 6 * gib) / total
     assert threshold < 0.9, "not enough free memory on this machine for the test"
     cluster = LocalCluster(
         Path("/tmp") / f"aesweep-ray-oom-{os.getpid()}",
@@ -459,7 +460,8 @@ checkpoint_every: 10
             if results and list(exp.glob("*/checkpoint_*/state.pt")):
                 pid = json.loads(results[0].read_text().splitlines()[0])["pid"]
         assert pid is not None, "no checkpoint in time"
-        ballast = np.ones(5 * gib // 8)  # touched: resident
+        used = total - _available_bytes()
+        ballast = np.ones(int(threshold * total - used + gib) // 8)  # touched: resident
         try:
             while time.time() < deadline and Path(f"/proc/{pid}").exists():
                 time.sleep(0.05)
