@@ -1,6 +1,6 @@
 # Does the autoencoder help more as the observations get noisier? Three scenarios of
 # observation noise (σ_env 0.01, 0.05, 0.1), each a grid of latent sizes against its own
-# paired baseline. 3 x (3 trials + 1 baseline) of 4 seeds x 600 episodes: about 1 hour
+# paired baseline. 3 x (3 trials + 1 baseline) of 4 seeds x 600 episodes: about 45 minutes
 # on 2 cores here.
 name: noise_robustness
 seed: 0
