@@ -436,7 +436,7 @@ def test_worker_killed_by_rays_memory_monitor_is_restored(tmp_path: Path) -> Non
 name: oom
 seeds: 2
 ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
-budget: {episodes: 120}
+budget: {episodes: 300}  # long enough not to finish before the kill
 metrics: {window: 5, eval_episodes: 1}
 space:
   ae.latent_dim: {type: grid, values: [3]}
@@ -471,12 +471,13 @@ checkpoint_every: 10
         proc.wait(timeout=300)
         output = log.read_text()
         assert proc.returncode == 0, output[-3000:]
+        assert "OutOfMemoryError" in output, "the trial ended, but not by Ray's memory monitor"
         assert "continuing from the saved state (restore 1 of 3)" in output
         summary = json.loads((tmp_path / "res" / "oom" / "summary.json").read_text())
         (trial,) = summary["trials"]
         assert trial["status"] == "TERMINATED" and trial["pid"] != pid
         final = json.loads(sorted(exp.glob("*/checkpoint_*/result.json"))[-1].read_text())
-        assert [len(r) for r in final["per_seed"]["returns"]] == [120, 120]
+        assert [len(r) for r in final["per_seed"]["returns"]] == [300, 300]
     finally:
         cluster.stop()
 
