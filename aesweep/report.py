@@ -7,6 +7,7 @@ the baselines from the cache, the Optuna study from its journal.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +27,12 @@ def _final_result(exp_dir: Path, trial: dict[str, Any]) -> dict[str, Any] | None
     dirs = [p for p in folder.glob(f"*_{trial['trial_id']}_*") if p.is_dir()]
     files = sorted(f for d in dirs for f in d.glob(f"checkpoint_*/{results.RESULT_FILE}"))
     return json.loads(files[-1].read_text()) if files else None
+
+
+def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _label(trial: dict[str, Any]) -> str:
@@ -101,9 +108,7 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
             ax.set_title(f"σ_env = {sigma:g}: {title} (mean over seeds, 95 % band)")
             ax.legend(fontsize=7)
             name = f"{kind}_{suffix}.png"
-            fig.tight_layout()
-            fig.savefig(out_dir / name, dpi=110)
-            plt.close(fig)
+            _save(fig, out_dir / name)
             plots.append((f"σ_env = {sigma:g}: {title}", name))
 
         # Episodes to threshold per config, one dot per seed, with the baseline.
@@ -115,10 +120,8 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
         ax.set_xticks(range(len(arms)), [n for n, _ in arms], rotation=20, fontsize=7)
         ax.set_ylabel("episodes to threshold (censored at budget)")
         ax.set_title(f"σ_env = {sigma:g}: episodes to threshold per seed")
-        fig.tight_layout()
         name = f"episodes_to_threshold_{suffix}.png"
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
+        _save(fig, out_dir / name)
         plots.append((f"σ_env = {sigma:g}: episodes to threshold", name))
 
     # Autoencoder losses per trial.
@@ -135,9 +138,7 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
         ax.set_ylabel("loss (seed 0)")
         ax.set_title("autoencoder training and validation loss")
         ax.legend(fontsize=6)
-        fig.tight_layout()
-        fig.savefig(out_dir / "autoencoder_loss.png", dpi=110)
-        plt.close(fig)
+        _save(fig, out_dir / "autoencoder_loss.png")
         plots.append(("autoencoder losses", "autoencoder_loss.png"))
 
     plots += _optuna_plots(exp_dir, spec, out_dir)
@@ -156,6 +157,9 @@ def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, st
         return []
     storage = optuna.storages.JournalStorage(JournalFileBackend(str(journal)))
     out = []
+    # Optuna's default importance evaluator (PED-ANOVA) ranks params by how they reach
+    # *low* target values, so a maximised objective is negated.
+    sign = 1.0 if spec.objectives[0].mode == "min" else -1.0
     for index in range(len(spec.scenarios)):
         try:
             study = optuna.load_study(study_name=f"{spec.name}.scenario-{index}", storage=storage)
@@ -174,26 +178,24 @@ def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, st
         ax.set_ylabel(spec.objectives[0].metric)
         ax.set_title(f"optimisation history, scenario {index}")
         ax.legend()
-        fig.tight_layout()
         name = f"optuna_history_scenario{index}.png"
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
+        _save(fig, out_dir / name)
         out.append((f"Optuna optimisation history, scenario {index}", name))
         try:
-            importances = optuna.importance.get_param_importances(
-                study, target=lambda t: t.values[0]
-            )
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator")
+                importances = optuna.importance.get_param_importances(
+                    study, target=lambda t: sign * t.values[0]
+                )
         except (RuntimeError, ValueError, ZeroDivisionError):
             importances = {}
         if importances:
             fig, ax = plt.subplots(figsize=(7, 3))
             ax.barh(list(importances), list(importances.values()))
-            ax.set_xlabel("importance (fANOVA)")
+            ax.set_xlabel("importance (Optuna's default evaluator, PED-ANOVA)")
             ax.set_title(f"parameter importances, scenario {index}")
-            fig.tight_layout()
             name = f"optuna_importance_scenario{index}.png"
-            fig.savefig(out_dir / name, dpi=110)
-            plt.close(fig)
+            _save(fig, out_dir / name)
             out.append((f"Optuna parameter importances, scenario {index}", name))
     return out
 
