@@ -28,10 +28,10 @@ run: install
 	$(BIN)/aesweep export aesweep_results/$(RUN_NAME) --out aesweep_results/$(RUN_NAME)/exported.yaml
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=12
 
 test-slow: install
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m pytest -q -m slow --durations=12
 
 lint: install
 	$(BIN)/ruff check .

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+from aesweep import auth
 from aesweep.config import ConfigError, TrialConfig, load_trial_config
 from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import format_stat
@@ -53,8 +54,11 @@ def _trial_config(args: argparse.Namespace) -> TrialConfig:
         try:
             config = config.with_overrides(overrides)
         except ConfigError as err:
-            flag = "--seeds" if err.path == "seeds" else "--episodes"
-            raise ConfigError("", f"{flag}: {err.message}") from None
+            flags = {"seeds": "--seeds", "budget.episodes": "--episodes"}
+            if err.path in flags:
+                raise ConfigError("", f"{flags[err.path]}: {err.message}") from None
+            given = " ".join(f"{flags[k]} {v}" for k, v in overrides.items())
+            raise ConfigError("", f"with {given}: {err}") from None
     return config
 
 
@@ -91,33 +95,43 @@ class _ProgressBar:
 
 
 def summary_table(result: dict[str, Any]) -> str:
-    """A short text table: IQM [95 % CI] of each metric, per arm."""
+    """A short text table: IQM [95 % CI] of each metric, per arm ("> N": not reached)."""
+    from aesweep.metrics import BOUND_NOTES, format_gain
+
     arms = [(result["arm"], result)]
     if "baseline" in result:
         arms.append(("baseline", result["baseline"]))
+    censor = result.get("censoring") or {"episodes": result["config"]["budget"]["episodes"]}
     rows = [
-        ("episodes_to_threshold", 1),
-        ("steps_to_threshold", 0),
-        ("auc", 1),
-        ("final_return", 1),
-        ("eval_return", 1),
+        ("episodes_to_threshold", 1, censor.get("episodes")),
+        ("steps_to_threshold", 0, censor.get("step_ceiling")),
+        ("auc", 1, None),
+        ("early_return", 1, None),
+        ("final_return", 1, None),
+        ("eval_return", 1, None),
     ]
     width = 24
     lines = ["metric (IQM [95% CI])".ljust(width) + "".join(f"{a:>30}" for a, _ in arms)]
-    for name, digits in rows:
-        cells = "".join(f"{format_stat(r['aggregate'][name], digits):>30}" for _, r in arms)
+    for name, digits, above in rows:
+        stats = [r["aggregate"].get(name) for _, r in arms]
+        cells = "".join(f"{format_stat(s, digits, above):>30}" for s in stats)
         lines.append(name.ljust(width) + cells)
     reached = "".join(
         f"{sum(r['per_seed']['reached'])}/{len(r['seeds'])}".rjust(30) for _, r in arms
     )
     lines.append("reached threshold".ljust(width) + reached)
+    if "episodes" in censor:
+        lines.append(f"> {censor['episodes']}: not reached within the budget (censored at N + 1)")
     if "gain" in result:
-        gain = result["gain"]
-        p = gain["probability_of_improvement"]["episodes_to_threshold"]
+        gain = result["gain"]["aggregate"]
+        p = result["gain"]["probability_of_improvement"]["episodes_to_threshold"]
         lines.append(
-            f"gain (baseline e2t / ae e2t): {format_stat(gain['aggregate'], 2)}; "
+            f"gain (geometric mean of baseline e2t / ae e2t): {format_gain(gain['gain'])}; "
             f"P(improvement) = {p:.2f}"
         )
+        lines.append(f"auc delta (ae - baseline): {format_stat(gain['auc_delta'])}")
+        if gain["gain"]["bound"] in BOUND_NOTES:
+            lines.append(BOUND_NOTES[gain["gain"]["bound"]])
     timing = result["timing"]
     lines.append(
         f"wall {timing['wall_s']:.1f}s (AE {timing['ae_wall_s']:.1f}s), "
@@ -177,45 +191,70 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # aesweep run / resume / status / export
 
 
-def enable_token_auth() -> None:
-    """Send Ray's token when joining a cluster.
-
-    A cluster started by `ray start` has token authentication on, but a joining client
-    only sends its token (~/.ray/auth_token or RAY_AUTH_TOKEN) in token mode, and Ray
-    reads the mode when it is imported. A token-mode client joins a cluster with
-    authentication off just as well.
-    """
-    os.environ.setdefault("RAY_AUTH_MODE", "token")
-
-
 def _experiment_dir(path: str) -> Path:
     exp_dir = Path(path)
+    if not exp_dir.exists():
+        raise UsageError(f"{exp_dir}: no such folder; give DIR/NAME of a sweep")
+    if not exp_dir.is_dir():
+        raise UsageError(f"{exp_dir}: not a folder; give DIR/NAME of a sweep")
     if not (exp_dir / "spec.yaml").exists():
         raise UsageError(f"{exp_dir}: not a sweep folder (no spec.yaml); give DIR/NAME")
     return exp_dir
 
 
 def _print_best(summary: dict[str, Any], exp_dir: Path) -> None:
+    from aesweep import results
+    from aesweep.metrics import BOUND_NOTES, format_gain
+
     best = summary["best"]
-    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
-    print(f"{summary['num_trials']} trials ({counts})")
+    print(results.progress_line(summary))
     if best is None:
         print("no trial finished with an objective value")
         return
     gain = best.get("gain")
     gain_text = ""
-    if gain and gain.get("iqm") is not None:
-        ci = gain.get("ci95")
-        ci_text = f" [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else ""
+    if gain and gain.get("geometric_mean") is not None:
         gain_text = (
-            f"; gain over baseline {gain['iqm']:.2f}{ci_text}, "
+            f"; gain over baseline {format_gain(gain)}, "
             f"P(improvement) {gain['probability_of_improvement']:.2f}"
         )
     objective = summary["objective"][0]["metric"]
-    value = best["metrics"].get(objective)
+    value = results.format_metric(best, objective) + results.figure_mark(best)
     print(f"best trial {best['trial_id']}: {best['params']}")
     print(f"  {objective} (IQM over seeds) = {value}{gain_text}")
+    if gain and gain.get("bound") in BOUND_NOTES:
+        print(f"  {BOUND_NOTES[gain['bound']]}")
+    print(f"  ranked by {', then '.join(summary.get('ranking', []))}")
+    confirmation = summary.get("confirmed")
+    if confirmation:
+        _print_confirmed(confirmation)
     print(f"wrote {exp_dir / 'summary.json'} and {exp_dir / 'best.yaml'}")
+
+
+def _print_confirmed(confirmation: dict[str, Any]) -> None:
+    """The searched and the confirmed estimates side by side (the confirmed are to quote)."""
+    from aesweep.confirm import objective_text
+    from aesweep.metrics import format_gain, format_stat
+
+    metric = confirmation["objective"]["metric"]
+    print(
+        f"confirmed on {confirmation['seeds']} fresh seeds x {confirmation['episodes']} "
+        f"episodes (trial seed {confirmation['seed']}); {metric}, IQM [95% CI]:"
+    )
+    print(f"  {'trial':<22}{'searched':>12}{'confirmed':>28}{'gain':>24}{'auc delta':>24}")
+    for row in confirmation["candidates"]:
+        searched = objective_text(row, metric, "searched")
+        confirmed = row.get("confirmed")
+        if confirmed is None:
+            print(f"  {row['trial_id']:<22}{searched:>12}{'(not finished)':>28}")
+            continue
+        aggregate = (confirmed.get("gain") or {}).get("aggregate") or {}
+        print(
+            f"  {row['trial_id']:<22}{searched:>12}"
+            f"{objective_text(row, metric, 'confirmed'):>28}"
+            f"{format_gain(aggregate.get('gain')):>24}"
+            f"{format_stat(aggregate.get('auc_delta'), 1):>24}"
+        )
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -248,11 +287,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
 
-    enable_token_auth()
+    auth.prepare_client(joining=bool(args.address))  # before Ray is imported
     from aesweep import sweep
 
     info = sweep.connect(args.address, args.dashboard_host)
-    print(sweep.dashboard_help(info["dashboard_url"]), flush=True)
+    print(sweep.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
     exp_dir = sweep.start_sweep(data, spec, storage, print)
     print(f"experiment folder: {exp_dir}", flush=True)
     print(f"optuna-dashboard {exp_dir / 'optuna.journal'}   # the Optuna studies", flush=True)
@@ -270,12 +309,31 @@ def cmd_resume(args: argparse.Namespace) -> int:
     if finished and (exp_dir / "summary.json").exists():
         print(f"{exp_dir}: the sweep already finished; nothing to resume")
         return 0
-    enable_token_auth()
+    auth.prepare_client(joining=bool(args.address))  # before Ray is imported
     from aesweep import sweep
 
     info = sweep.connect(args.address)
-    print(sweep.dashboard_help(info["dashboard_url"]), flush=True)
+    print(sweep.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
     summary = sweep.run_experiment(exp_dir, print)
+    _print_best(summary, exp_dir)
+    return 0
+
+
+def cmd_confirm(args: argparse.Namespace) -> int:
+    exp_dir = _experiment_dir(args.experiment).absolute()
+    from aesweep import confirm, results
+
+    results.load_experiment_spec(exp_dir)  # a bad folder is refused before Ray starts
+    done = confirm.load_confirmation(exp_dir)
+    if done is not None and all(v is None for v in (args.top, args.seeds, args.episodes)):
+        print(f"{exp_dir}: the confirmation already finished ({confirm.describe(done)})")
+        return 0
+    auth.prepare_client(joining=bool(args.address))  # before Ray is imported
+    from aesweep import sweep
+
+    info = sweep.connect(args.address)
+    print(sweep.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
+    summary = sweep.run_confirm(exp_dir, print, args.top, args.seeds, args.episodes)
     _print_best(summary, exp_dir)
     return 0
 
@@ -283,21 +341,35 @@ def cmd_resume(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment)
     from aesweep import results
+    from aesweep.metrics import BOUND_NOTES
 
     summary = results.summarize(exp_dir)
     objective = summary["objective"][0]["metric"]
-    header = f"{'trial':<22}{'status':<12}{'episodes':>9}{objective:>24}{'gain':>8}  params"
+    header = f"{'trial':<22}{'status':<12}{'episodes':>9}{objective:>26}{'gain':>20}  params"
     print(header)
+    bounds = set()
     for t in summary["trials"]:
-        value = t["metrics"].get(objective)
-        gain = (t.get("gain") or {}).get("iqm")
+        mark = results.figure_mark(t)
+        value = results.format_metric(t, objective) + mark
+        gain = results.format_metric(t, "gain")
+        if t.get("gain"):
+            gain += mark
+            bounds.add(t["gain"]["bound"])
         params = ", ".join(f"{k}={_short(v)}" for k, v in t["params"].items())
         print(
             f"{t['trial_id']:<22}{t['status']:<12}{t['episodes'] or 0:>9}"
-            f"{_short(value):>24}{_short(gain):>8}  {params}"
+            f"{value:>26}{gain:>20}  {params}"
         )
-    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
-    print(f"{summary['num_trials']} trials ({counts})")
+    print(results.progress_line(summary))
+    from aesweep.confirm import load_confirmation
+
+    confirmation = load_confirmation(exp_dir)
+    if confirmation:
+        _print_confirmed(confirmation)
+    print("> N: not reached within the budget of N episodes; (running), (stopped), (failed):")
+    print("  figures from a trial's last report, before the end of its budget")
+    for bound in sorted(bounds & set(BOUND_NOTES)):
+        print(BOUND_NOTES[bound])
     return 0
 
 
@@ -319,7 +391,17 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     spec = results.load_experiment_spec(exp_dir)
     summary = results.summarize(exp_dir)
-    ranked = results.ranked_trials(spec, summary["trials"])[: args.top]
+    ranked = results.ranked_trials(spec, summary["trials"])
+    from aesweep.confirm import load_confirmation
+
+    confirmation = load_confirmation(exp_dir)
+    if confirmation and confirmation["finished"]:
+        # Confirmed configs first, in their confirmed order: those figures are to quote.
+        first = [c["trial_id"] for c in confirmation["candidates"]]
+        ranked.sort(
+            key=lambda t: first.index(t["trial_id"]) if t["trial_id"] in first else len(first)
+        )
+    ranked = ranked[: args.top]
     if not ranked:
         raise UsageError(f"{exp_dir}: no finished trial to export yet")
     configs = [t["trial_config"] for t in ranked]
@@ -396,6 +478,18 @@ def build_parser() -> argparse.ArgumentParser:
     resume.add_argument("experiment", help="DIR/NAME of the sweep")
     resume.add_argument("--address", help="join this Ray cluster instead of starting one")
     resume.set_defaults(func=cmd_resume)
+
+    confirm_parser = sub.add_parser(
+        "confirm", help="re-run the top configs on fresh seeds against paired baselines"
+    )
+    confirm_parser.add_argument("experiment", help="DIR/NAME of a finished sweep")
+    confirm_parser.add_argument("--top", type=int, help="how many configs (default 3)")
+    confirm_parser.add_argument("--seeds", type=int, help="fresh seeds per config (default 8)")
+    confirm_parser.add_argument(
+        "--episodes", type=int, help="episodes per seed (default: the sweep's budget)"
+    )
+    confirm_parser.add_argument("--address", help="join this Ray cluster instead of starting one")
+    confirm_parser.set_defaults(func=cmd_confirm)
 
     status = sub.add_parser("status", help="a table of a sweep's trials (also while it runs)")
     status.add_argument("experiment", help="DIR/NAME of the sweep")

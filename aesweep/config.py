@@ -1,13 +1,16 @@
 """Typed, frozen trial configuration, loaded from YAML and validated once at the edge.
 
 Every field carries its rule; a bad value raises :class:`ConfigError` whose message names
-the YAML path of the value, e.g. ``ae.latent_dim: must be >= 1, got 0``.
+the YAML path of the value, e.g. ``ae.latent_dim: must be >= 1, got 0``. Every size has an
+upper bound too, and a whole trial must fit in memory (:func:`check_memory`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
+import itertools
 import math
 import types
 import typing
@@ -27,6 +30,9 @@ class ConfigError(ValueError):
         self.message = message
         super().__init__(f"{path}: {message}" if path else message)
 
+    def __reduce__(self) -> tuple[type[ConfigError], tuple[str, str]]:
+        return type(self), (self.path, self.message)  # picklable: Ray ships errors
+
 
 # ---------------------------------------------------------------------------
 # Rules: small predicates attached to fields as metadata.
@@ -36,6 +42,10 @@ Rule = Callable[[Any], str | None]  # returns an error message or None
 
 def at_least(low: float) -> Rule:
     return lambda v: None if v >= low else f"must be >= {low:g}, got {v!r}"
+
+
+def at_most(high: int) -> Rule:
+    return lambda v: None if v <= high else f"must be <= {high}, got {v!r}"
 
 
 def greater_than(low: float) -> Rule:
@@ -63,6 +73,16 @@ def each_at_least(low: int) -> Rule:
     return lambda v: next((f"every entry must be >= {low}, got {x!r}" for x in v if x < low), None)
 
 
+def each_at_most(high: int) -> Rule:
+    return lambda v: next(
+        (f"every entry must be <= {high}, got {x!r}" for x in v if x > high), None
+    )
+
+
+def at_most_entries(high: int) -> Rule:
+    return lambda v: None if len(v) <= high else f"must have at most {high} entries, got {len(v)}"
+
+
 def known_env_id(v: str) -> str | None:
     import gymnasium as gym
 
@@ -75,6 +95,32 @@ def known_env_id(v: str) -> str | None:
 
 def _rules(*rules: Rule) -> dict[str, tuple[Rule, ...]]:
     return {"rules": rules}
+
+
+# ---------------------------------------------------------------------------
+# Upper bounds: every size that costs memory or time. Each is far above any sensible value
+# (10-100x the defaults) yet small enough that a typo cannot run for days or fill the
+# machine (24 GiB); sizes that multiply (seeds x buffer x width) meet in check_memory.
+
+MAX_SEED = 2**32 - 1  # the trial seed
+MAX_SEEDS = 64  # K agents batched in one process; more seeds: run more trials
+MAX_LATENT = 1024  # the paper uses 2-12; the state has 8 dimensions
+MAX_HIDDEN = 4096  # AE hidden width and each DQN hidden layer (default 64)
+MAX_LAYERS = 8  # DQN hidden layers (default 2)
+MAX_BATCH = 65_536  # AE and DQN minibatches (default 64)
+MAX_BUFFER = 10_000_000  # replay transitions per agent (default 100,000)
+MAX_AE_DATA = 1_000_000  # AE training or validation states per agent (default 20,000)
+MAX_AE_STEPS = 1_000_000  # AE training steps, patience, eval interval (default 5,000)
+MAX_EPISODES = 100_000  # training episodes per agent (paper 1,000), also metrics.window
+MAX_ENV_STEPS = 100_000_000  # max_env_steps: MAX_EPISODES episodes of 1,000 steps
+MAX_EVAL_EPISODES = 10_000  # greedy evaluation episodes per agent (default 10)
+# One trial may use half the machine: the rest is for Ray, the OS and a trial beside it.
+MACHINE_MEMORY_GIB = 24
+TRIAL_MEMORY_GIB = 12
+
+
+def _size(high: int, low: int = 1) -> dict[str, tuple[Rule, ...]]:
+    return _rules(at_least(low), at_most(high))
 
 
 # ---------------------------------------------------------------------------
@@ -93,20 +139,20 @@ class ScenarioConfig:
 class AEConfig:
     """The denoising-contractive autoencoder and its pretraining."""
 
-    latent_dim: int = field(default=4, metadata=_rules(at_least(1)))
-    hidden_dim: int = field(default=64, metadata=_rules(at_least(1)))
+    latent_dim: int = field(default=4, metadata=_size(MAX_LATENT))
+    hidden_dim: int = field(default=64, metadata=_size(MAX_HIDDEN))
     contractive_lambda: float = field(default=1e-4, metadata=_rules(at_least(0.0)))
     noise_std: float = field(default=0.01, metadata=_rules(at_least(0.0)))
     lr: float = field(default=1e-3, metadata=_rules(greater_than(0.0)))
-    batch_size: int = field(default=64, metadata=_rules(at_least(1)))
-    patience: int = field(default=1000, metadata=_rules(at_least(1)))
+    batch_size: int = field(default=64, metadata=_size(MAX_BATCH))
+    patience: int = field(default=1000, metadata=_size(MAX_AE_STEPS))
     # The paper gives no step count. 5000 steps of 64 = 16 passes over the dataset; by
     # then the validation loss has flattened for latent 4 and up (docs/benchmarks.md).
-    max_steps: int = field(default=5_000, metadata=_rules(at_least(1)))
+    max_steps: int = field(default=5_000, metadata=_size(MAX_AE_STEPS))
     # How often (in steps) the validation loss is measured for early stopping.
-    eval_every: int = field(default=100, metadata=_rules(at_least(1)))
-    dataset_size: int = field(default=20_000, metadata=_rules(at_least(2)))
-    validation_size: int = field(default=1_000, metadata=_rules(at_least(1)))
+    eval_every: int = field(default=100, metadata=_size(MAX_AE_STEPS))
+    dataset_size: int = field(default=20_000, metadata=_size(MAX_AE_DATA, low=2))
+    validation_size: int = field(default=1_000, metadata=_size(MAX_AE_DATA))
     bounds: Literal["env", "paper", "rollouts"] = "env"
 
 
@@ -115,13 +161,16 @@ class DQNConfig:
     """DQN; the paper's values, completed from the widely used LunarLander reference."""
 
     hidden_sizes: tuple[int, ...] = field(
-        default=(64, 64), metadata=_rules(non_empty, each_at_least(1))
+        default=(64, 64),
+        metadata=_rules(
+            non_empty, at_most_entries(MAX_LAYERS), each_at_least(1), each_at_most(MAX_HIDDEN)
+        ),
     )
     lr: float = field(default=5e-4, metadata=_rules(greater_than(0.0)))
     gamma: float = field(default=0.99, metadata=_rules(in_half_open(0.0, 1.0)))
     tau: float = field(default=1e-3, metadata=_rules(in_half_open(0.0, 1.0)))
-    batch_size: int = field(default=64, metadata=_rules(at_least(1)))
-    buffer_size: int = field(default=100_000, metadata=_rules(at_least(1)))
+    batch_size: int = field(default=64, metadata=_size(MAX_BATCH))
+    buffer_size: int = field(default=100_000, metadata=_size(MAX_BUFFER))
     learn_every: int = field(default=4, metadata=_rules(at_least(1)))
     eps_start: float = field(default=1.0, metadata=_rules(in_closed(0.0, 1.0)))
     eps_end: float = field(default=0.01, metadata=_rules(in_closed(0.0, 1.0)))
@@ -132,8 +181,8 @@ class DQNConfig:
 class BudgetConfig:
     """How long each agent trains: episodes, optionally capped by env steps."""
 
-    episodes: int = field(default=1000, metadata=_rules(at_least(1)))
-    max_env_steps: int | None = field(default=None, metadata=_rules(at_least(1)))
+    episodes: int = field(default=1000, metadata=_size(MAX_EPISODES))
+    max_env_steps: int | None = field(default=None, metadata=_size(MAX_ENV_STEPS))
 
 
 @dataclass(frozen=True)
@@ -141,16 +190,18 @@ class MetricsConfig:
     """Sample-efficiency metric settings: threshold T, window W, evaluation episodes."""
 
     threshold: float = 200.0
-    window: int = field(default=100, metadata=_rules(at_least(1)))
-    eval_episodes: int = field(default=10, metadata=_rules(at_least(0)))
+    window: int = field(default=100, metadata=_size(MAX_EPISODES))
+    eval_episodes: int = field(default=10, metadata=_size(MAX_EVAL_EPISODES, low=0))
 
 
 @dataclass(frozen=True)
 class TrialConfig:
     """One trial: K seeds of one arm on one scenario."""
 
-    seed: int = field(default=0, metadata=_rules(at_least(0)))
-    seeds: int = field(default=4, metadata=_rules(at_least(1)))
+    # Below 2**32: SeedSequence([seed, k]) reads a larger seed as two words, which could
+    # make (seed, k) collide with another pair.
+    seed: int = field(default=0, metadata=_rules(at_least(0), at_most(MAX_SEED)))
+    seeds: int = field(default=4, metadata=_size(MAX_SEEDS))
     arm: Literal["ae", "baseline"] = "ae"
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     ae: AEConfig = field(default_factory=AEConfig)
@@ -160,8 +211,13 @@ class TrialConfig:
 
     @property
     def seed_list(self) -> list[int]:
-        """The K per-agent seeds: ``seed, seed+1, …``. Agent k's streams derive from these."""
-        return [self.seed + k for k in range(self.seeds)]
+        """The K agents' seeds, from ``(seed, k)`` as independent entropy (never seed + k).
+
+        Agent k's random streams all derive from its seed here.
+        """
+        from aesweep.seeding import agent_seed
+
+        return [agent_seed(self.seed, k) for k in range(self.seeds)]
 
     def to_dict(self) -> dict[str, Any]:
         """The fully resolved config as plain YAML/JSON-able data."""
@@ -181,7 +237,18 @@ class TrialConfig:
 
 def load_trial_config(path: str | Path) -> TrialConfig:
     """Load and validate a trial config file. Raises ConfigError (one line, with the path)."""
+    from aesweep.space import SWEEP_KEYS  # space builds on this module
+
     data = load_yaml_mapping(path, error=ConfigError)
+    # The most telling key first: 'name' alone could be a typo.
+    keys = sorted(SWEEP_KEYS, key=lambda key: key == "name")
+    sweep_key = next((key for key in keys if key in data), None)
+    if sweep_key is not None:
+        raise ConfigError(
+            "",
+            f"{path}: a sweep spec (it has {sweep_key!r}), not a trial config: "
+            f"`aesweep run {path}` runs it",
+        )
     return TrialConfig.from_dict(data)
 
 
@@ -277,11 +344,112 @@ def build(cls: type, data: Any, path: str = "") -> Any:
 
 
 def _check_cross_fields(instance: Any, path: str) -> None:
-    if isinstance(instance, DQNConfig) and instance.eps_end > instance.eps_start:
-        raise ConfigError(
-            _join(path, "eps_end"),
-            f"must be <= eps_start ({instance.eps_start:g}), got {instance.eps_end:g}",
+    if isinstance(instance, DQNConfig):
+        if instance.eps_end > instance.eps_start:
+            raise ConfigError(
+                _join(path, "eps_end"),
+                f"must be <= eps_start ({instance.eps_start:g}), got {instance.eps_end:g}",
+            )
+        if instance.batch_size > instance.buffer_size:
+            raise ConfigError(
+                _join(path, "batch_size"),
+                f"must be <= buffer_size ({instance.buffer_size}), got {instance.batch_size}: "
+                "a batch is drawn from the buffer, so the agent would never learn",
+            )
+    if isinstance(instance, TrialConfig):
+        window, episodes = instance.metrics.window, instance.budget.episodes
+        if window > episodes:
+            raise ConfigError(
+                _join(path, "metrics.window"),
+                f"must be <= budget.episodes ({episodes}), got {window}: no moving average "
+                "exists, so no seed can ever reach the threshold; lower metrics.window or "
+                "raise budget.episodes",
+            )
+        check_memory(instance)
+
+
+# ---------------------------------------------------------------------------
+# Memory: the big float32 arrays of one trial, from the sizes that multiply.
+
+
+@functools.lru_cache(maxsize=32)
+def _env_dims(env_id: str) -> tuple[int, int]:
+    """(observation size, actions) of ``env_id``; an env DQN cannot use is bad input."""
+    from aesweep.env import env_dims  # env builds on this module
+
+    try:
+        return env_dims(env_id)
+    except ValueError as err:
+        raise ConfigError("scenario.env_id", str(err)) from None
+    except Exception as err:  # gymnasium raises its own errors (a missing dependency, ...)
+        raise ConfigError("scenario.env_id", f"cannot make {env_id!r}: {err}") from None
+
+
+def _mlp_params(sizes: tuple[int, ...]) -> int:
+    return sum((a + 1) * b for a, b in itertools.pairwise(sizes))
+
+
+def memory_parts(config: TrialConfig) -> dict[str, tuple[int, str, str]]:
+    """Estimated bytes of each big part of a trial: (bytes, main key, the sizes' formula)."""
+    obs, actions = _env_dims(config.scenario.env_id)
+    ae, dqn, k = config.ae, config.dqn, config.seeds
+    latent = ae.latent_dim if config.arm == "ae" else 0
+    width = 2 * (obs + latent) + 3  # one replay row: s, a, r, terminated, s'
+    state = f"({obs} + ae.latent_dim)" if latent else str(obs)
+    f32 = 4  # bytes. Weights: x6 for the target, gradients and Adam's two moments
+    q_params = _mlp_params((obs + latent, *dqn.hidden_sizes, actions))
+    parts = {
+        "the replay buffer": (
+            2 * k * dqn.buffer_size * width * f32,  # x2: a checkpoint copies it
+            "dqn.buffer_size",
+            f"seeds × dqn.buffer_size × (2 × {state} + 3) × 4 bytes × 2",
+        ),
+        "the Q-networks": (6 * k * q_params * f32, "dqn.hidden_sizes", "seeds × dqn.hidden_sizes"),
+        "a DQN batch": (
+            3 * k * dqn.batch_size * (width + 2 * sum(dqn.hidden_sizes)) * f32,
+            "dqn.batch_size",
+            "seeds × dqn.batch_size × (a replay row + dqn.hidden_sizes)",
+        ),
+    }
+    if config.arm == "ae":
+        ae_params = 2 * _mlp_params((obs, ae.hidden_dim, ae.hidden_dim, ae.latent_dim))
+        batch_key = "ae.batch_size" if ae.batch_size >= ae.validation_size else "ae.validation_size"
+        parts["the AE datasets"] = (
+            2 * k * (ae.dataset_size + ae.validation_size) * obs * f32,
+            "ae.dataset_size",
+            "seeds × (ae.dataset_size + ae.validation_size) × clean and noisy",
         )
+        parts["the autoencoders"] = (
+            6 * k * ae_params * f32,
+            "ae.hidden_dim",
+            "seeds × ae.hidden_dim²",
+        )
+        chain = min(obs, latent) if ae.contractive_lambda > 0 else 0  # the Jacobian's rows
+        parts["an AE batch"] = (  # activations and Jacobian; the validation set is one batch
+            k * max(ae.batch_size, ae.validation_size) * ae.hidden_dim * (4 * chain + 8) * f32,
+            batch_key,
+            f"seeds × max(ae.batch_size, ae.validation_size) × ae.hidden_dim × "
+            f"(4 × min({obs}, ae.latent_dim) + 8) × 4 bytes",
+        )
+    return parts
+
+
+def check_memory(config: TrialConfig, where: str | None = None, context: str = "") -> None:
+    """Refuse a trial whose arrays would not fit in TRIAL_MEMORY_GIB; name the largest part.
+
+    The error's path is ``where``, or the main key of the largest part.
+    """
+    parts = memory_parts(config)
+    total = sum(size for size, _, _ in parts.values())
+    if total <= TRIAL_MEMORY_GIB * 2**30:
+        return
+    name, (size, key, formula) = max(parts.items(), key=lambda item: item[1][0])
+    raise ConfigError(
+        key if where is None else where,
+        f"{context}a trial would need about {total / 2**30:.1f} GiB, more than the "
+        f"{TRIAL_MEMORY_GIB} GiB one trial may use on this {MACHINE_MEMORY_GIB} GiB machine; "
+        f"most of it is {name} ({formula} = {size / 2**30:.1f} GiB): make those smaller",
+    )
 
 
 def _to_plain(value: Any) -> Any:
@@ -290,6 +458,17 @@ def _to_plain(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [_to_plain(v) for v in value]
     return value
+
+
+def field_type(dotted: str) -> Any:
+    """The type of the trial-config field at ``dotted`` (``int | None`` gives ``int``)."""
+    tp: Any = TrialConfig
+    for key in dotted.split("."):
+        tp = typing.get_type_hints(tp)[key]
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if typing.get_origin(tp) in (types.UnionType, typing.Union) and len(args) == 1:
+        return args[0]
+    return tp
 
 
 def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:

@@ -2,7 +2,7 @@
 
 Read top to bottom, :func:`train_dqn` is the usual DQN loop (seed, envs, networks, loop),
 with every array carrying a leading K axis. Agent k has its own networks, environment,
-replay rows, ε and random streams (from seed ``seed + k``); nothing is shared between
+replay rows, ε and random streams (from its agent seed); nothing is shared between
 agents except the arithmetic. An agent that has used its budget stops stepping and
 learning while the others go on.
 
@@ -41,6 +41,7 @@ class Progress:
     returns: list[list[float]]  # per agent, all episode returns so far (live lists; do not mutate)
     elapsed_s: float
     budget_episodes: int
+    episode_steps: list[list[int]]  # per agent, env steps of each finished episode (live)
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,8 @@ class DQNRun:
     episode_steps: list[list[int]]
     losses: list[list[float]]  # mean TD loss over each episode's learning steps (nan: none)
     eval_returns: list[list[float]]
-    env_steps: list[int]  # training env steps per agent
+    env_steps: list[int]  # training env steps per agent, dropped partial episodes included
+    resumes: list[dict[str, Any]]  # one entry per resume from a checkpoint
     wall_s: float  # training loop only
     eval_wall_s: float
     q_layers: Layers  # final online Q-networks, (K, ...) each
@@ -137,6 +139,7 @@ def train_dqn(
     loss_count = np.zeros(k_agents, dtype=np.int64)
     step = 0
     next_checkpoint = checkpoint_every or 0
+    resumes: list[dict[str, Any]] = []
 
     def snapshot() -> dict[str, Any]:
         return {
@@ -154,6 +157,10 @@ def train_dqn(
             "episode_steps": [list(s) for s in episode_steps],
             "losses": [list(x) for x in losses],
             "env_steps": list(env_steps),
+            # Steps of each agent's unfinished episode: in the replay (and learnt from),
+            # so a resume that drops the episode still counts them.
+            "partial_steps": ep_steps.tolist(),
+            "resumes": [dict(r) for r in resumes],
             "explore": explore.state_dict(),
             "replay_draws": replay_draws.state_dict(),
         }
@@ -173,6 +180,17 @@ def train_dqn(
         episode_steps = [list(x) for x in resume["episode_steps"]]
         losses = [list(x) for x in resume["losses"]]
         env_steps = [int(x) for x in resume["env_steps"]]
+        dropped = [int(x) for x in resume.get("partial_steps", [0] * k_agents)]
+        env_steps = [n + d for n, d in zip(env_steps, dropped, strict=True)]
+        resumes = [dict(r) for r in resume.get("resumes", [])]
+        resumes.append(
+            {
+                "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "episodes": [len(r) for r in returns],
+                "step": step,
+                "dropped_steps": dropped,
+            }
+        )
         explore.load_state_dict(resume["explore"])
         replay_draws.load_state_dict(resume["replay_draws"])
         restart = [
@@ -182,6 +200,7 @@ def train_dqn(
             current[active] = augment(np.stack(restart).astype(np.float32), active)
         next_checkpoint = min(len(r) for r in returns) + (checkpoint_every or 0)
     start = time.perf_counter()
+    checkpoint_due = False
 
     def learn() -> None:
         idx = torch.from_numpy((replay_draws.next() * size).astype(np.int64)) + agent_offsets
@@ -244,11 +263,11 @@ def train_dqn(
                 losses[k].append(float(loss_sum[k]) / n if n else math.nan)
                 if n and not math.isfinite(losses[k][-1]):
                     raise DivergenceError(
-                        f"seed {seeds[k]}: non-finite TD loss in episode {len(returns[k])}"
+                        f"agent {k}: non-finite TD loss in episode {len(returns[k])}"
                     )
                 if not math.isfinite(returns[k][-1]):
                     raise DivergenceError(
-                        f"seed {seeds[k]}: non-finite return in episode {len(returns[k])}"
+                        f"agent {k}: non-finite return in episode {len(returns[k])}"
                     )
                 loss_sum[k] = 0.0
                 loss_count[k] = 0
@@ -269,13 +288,13 @@ def train_dqn(
                 returns,
                 time.perf_counter() - start,
                 budget.episodes,
+                episode_steps,
             )
             if progress is not None:
                 progress(snapshot_progress)
             done = min(snapshot_progress.episodes)
             if on_checkpoint is not None and checkpoint_every and done >= next_checkpoint:
-                if active:
-                    on_checkpoint(snapshot(), snapshot_progress)
+                checkpoint_due = bool(active)
                 next_checkpoint = done - done % checkpoint_every + checkpoint_every
 
         # An env-step cap ends every active agent at once (they are in lockstep); the
@@ -288,6 +307,11 @@ def train_dqn(
 
         if step % dqn.learn_every == 0 and size >= dqn.batch_size and active:
             learn()
+        # After this step's learning update, so a resume from it loses no update.
+        if checkpoint_due:
+            assert on_checkpoint is not None
+            on_checkpoint(snapshot(), snapshot_progress)
+            checkpoint_due = False
     wall_s = time.perf_counter() - start
 
     eval_start = time.perf_counter()
@@ -300,6 +324,7 @@ def train_dqn(
         losses=losses,
         eval_returns=eval_returns,
         env_steps=env_steps,
+        resumes=resumes,
         wall_s=wall_s,
         eval_wall_s=time.perf_counter() - eval_start,
         q_layers=detached(online),

@@ -18,9 +18,10 @@ class GaussianObservationNoise(
     """Adds zero-mean Gaussian noise of std ``std`` to every observation.
 
     The noise comes from its own generator, drawn a block at a time so the per-step
-    cost is one slice. ``reset(seed=s)`` reseeds the noise too, so a seeded reset is
-    fully reproducible (gymnasium's ``check_env`` relies on that). Gaussian noise is
-    unbounded, so the observation space becomes unbounded too.
+    cost is one slice. ``reset(seed=s)`` reseeds the noise too, from ``(entropy of rng,
+    s)``, so a seeded reset is fully reproducible (gymnasium's ``check_env`` relies on
+    that) and the noise still comes from the stream the wrapper was given. Gaussian noise
+    is unbounded, so the observation space becomes unbounded too.
     """
 
     def __init__(self, env: gym.Env[np.ndarray, Any], std: float, rng: np.random.Generator):
@@ -31,6 +32,7 @@ class GaussianObservationNoise(
         self.std = float(std)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, base.shape, np.float32)
         self._rng = rng
+        self._entropy = int(rng.integers(2**63))
         self._block = np.empty((0, *base.shape), np.float32)
         self._cursor = 0
 
@@ -38,7 +40,7 @@ class GaussianObservationNoise(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
-            self._rng = np.random.default_rng([seed, 0x0B5E])
+            self._rng = np.random.default_rng([self._entropy, seed])
             self._cursor = len(self._block)
         return super().reset(seed=seed, options=options)
 

@@ -17,10 +17,12 @@ from aesweep.config import TrialConfig
 from aesweep.dqn import Progress, train_dqn
 from aesweep.env import env_dims
 from aesweep.metrics import (
-    LOWER_IS_BETTER,
     METRIC_NAMES,
     aggregate,
-    gains,
+    auc_delta,
+    censoring,
+    is_lower_better,
+    paired_gain,
     probability_of_improvement,
     seed_metrics,
 )
@@ -43,6 +45,7 @@ def run_arm(
     """
     start = time.perf_counter()
     obs_dim, _ = env_dims(config.scenario.env_id)
+    censoring(config)  # before any work: an env without a time limit fails here
 
     ae_section: dict[str, Any] | None = None
     encoder = None
@@ -60,28 +63,17 @@ def run_arm(
         }
 
     run = train_dqn(config, encoder, progress, checkpoint_every, on_checkpoint, resume)
-    per_seed_metrics = [
-        seed_metrics(r, s, e, config.metrics.threshold, config.metrics.window)
-        for r, s, e in zip(run.returns, run.episode_steps, run.eval_returns, strict=True)
-    ]
-    per_seed: dict[str, Any] = {
-        "returns": run.returns,
-        "episode_steps": run.episode_steps,
-        "losses": run.losses,
-        "eval_returns": run.eval_returns,
-    }
-    for name in METRIC_NAMES:
-        per_seed[name] = [getattr(m, name) for m in per_seed_metrics]
-    boot = stream(config.seed, "bootstrap")
     env_steps = sum(run.env_steps)
     return {
         "version": aesweep.__version__,
         "config": config.to_dict(),
         "arm": config.arm,
         "seeds": config.seed_list,
-        "per_seed": per_seed,
-        "aggregate": {name: aggregate(per_seed[name], boot) for name in METRIC_NAMES},
+        **score_arm(
+            config, run.returns, run.episode_steps, run.eval_returns, run.losses, run.resumes
+        ),
         "ae": ae_section,
+        "resumes": run.resumes,  # when, at which episode and step a checkpoint was resumed
         "timing": {
             "wall_s": time.perf_counter() - start,
             "ae_wall_s": ae_wall_s,
@@ -93,22 +85,96 @@ def run_arm(
     }
 
 
+def score_arm(
+    config: TrialConfig,
+    returns: list[list[float]],
+    episode_steps: list[list[int]],
+    eval_returns: list[list[float]],
+    losses: list[list[float]],
+    resumes: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The ``censoring``, ``per_seed`` and ``aggregate`` sections of an arm's result.
+
+    ``resumes`` (from :func:`aesweep.dqn.train_dqn`): the steps of an episode dropped on
+    a resume count towards steps to threshold, added to the episode that followed it.
+    """
+    censor = censoring(config)
+    threshold, window = config.metrics.threshold, config.metrics.window
+    counted = [list(s) for s in episode_steps]
+    for record in resumes or []:
+        for k, (done, dropped) in enumerate(
+            zip(record["episodes"], record["dropped_steps"], strict=True)
+        ):
+            if done < len(counted[k]):
+                counted[k][done] += dropped
+    per_seed_metrics = [
+        seed_metrics(r, s, e, threshold, window, censor)
+        for r, s, e in zip(returns, counted, eval_returns, strict=True)
+    ]
+    per_seed: dict[str, Any] = {
+        "returns": returns,
+        "episode_steps": episode_steps,
+        "losses": losses,
+        "eval_returns": eval_returns,
+    }
+    for name in METRIC_NAMES:
+        per_seed[name] = [getattr(m, name) for m in per_seed_metrics]
+    boot = stream(config.seed, "bootstrap")
+    return {
+        "censoring": censor.to_dict(),
+        "per_seed": per_seed,
+        "aggregate": {name: aggregate(per_seed[name], boot) for name in METRIC_NAMES},
+    }
+
+
 def compare(result: dict[str, Any], baseline: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Gain of an AE arm over its paired baseline (same seeds and scenario)."""
+    """An AE arm against its paired baseline (same seeds, scenario and budget).
+
+    ``per_seed``: ``ratio`` (baseline e2t / augmented e2t), ``ratio_bound`` (exact,
+    lower, upper, unknown: how censoring bounds the ratio) and ``auc_delta``;
+    ``aggregate``: ``gain`` (:func:`aesweep.metrics.paired_gain` without its per-seed
+    lists) and ``auc_delta`` (mean, IQM, CI); ``probability_of_improvement`` per metric.
+    """
     if result["seeds"] != baseline["seeds"]:
         raise ValueError("paired arms must run on the same seeds")
+    for part in ("budget", "scenario", "dqn", "metrics"):
+        if result["config"][part] != baseline["config"][part]:
+            raise ValueError(f"paired arms must run with the same {part} settings")
     aug, base = result["per_seed"], baseline["per_seed"]
-    per_seed = gains(base["episodes_to_threshold"], aug["episodes_to_threshold"])
     boot = stream(seed, "bootstrap")
+    episodes = result["config"]["budget"]["episodes"]
+    gain = paired_gain(
+        base["episodes_to_threshold"],
+        aug["episodes_to_threshold"],
+        episodes,
+        boot,
+        [len(r) >= episodes for r in base["returns"]],  # a step cap can end a seed early
+        [len(r) >= episodes for r in aug["returns"]],
+    )
+    delta = auc_delta(base["auc"], aug["auc"], boot)
     improvement = {
-        name: probability_of_improvement(aug[name], base[name], LOWER_IS_BETTER.get(name, False))
-        for name in ("episodes_to_threshold", "steps_to_threshold", "auc", "final_return")
+        name: probability_of_improvement(aug[name], base[name], is_lower_better(name))
+        for name in _IMPROVEMENT_METRICS
+        if name in aug and name in base
     }
     return {
-        "per_seed": per_seed,
-        "aggregate": aggregate(per_seed, boot),
+        "per_seed": {
+            "ratio": gain.pop("per_seed"),
+            "ratio_bound": gain.pop("ratio_bound"),
+            "auc_delta": delta.pop("per_seed"),
+        },
+        "aggregate": {"gain": gain, "auc_delta": delta},
         "probability_of_improvement": improvement,
     }
+
+
+_IMPROVEMENT_METRICS = (
+    "episodes_to_threshold",
+    "steps_to_threshold",
+    "auc",
+    "early_return",
+    "final_return",
+)
 
 
 def run_trial(

@@ -1,13 +1,16 @@
 """`aesweep report`: plots and a Markdown table from a sweep folder (running or finished).
 
 Reads only files (no Ray): each finished trial's full result from its final checkpoint,
-the baselines from the cache, the Optuna study from its journal.
+the baselines from the cache, the Optuna study from its journal. Figures are honest
+about censoring (a seed that never reached the threshold is marked, not plotted as a
+result) and about scale (loss bands on a log axis are computed in log space).
 """
 
 from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +19,21 @@ import matplotlib
 matplotlib.use("Agg")  # headless
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.lines import Line2D
 
 from aesweep import results
-from aesweep.metrics import aggregate, early_return, format_stat, moving_average
+from aesweep.metrics import (
+    BOUND_NOTES,
+    aggregate,
+    early_return,
+    format_gain,
+    format_number,
+    format_stat,
+    moving_average,
+)
 from aesweep.seeding import stream
+
+Arm = tuple[str, dict[str, Any]]
 
 
 def _final_result(exp_dir: Path, trial: dict[str, Any]) -> dict[str, Any] | None:
@@ -43,15 +57,140 @@ def _short(value: Any) -> str:
     return f"{value:.3g}" if isinstance(value, float) else str(value)
 
 
+# ---------------------------------------------------------------------------
+# Bands over seeds
+
+
+def _stack(curves: list[np.ndarray]) -> np.ndarray:
+    """Seeds' curves as rows, cut to the shortest."""
+    n = min(len(c) for c in curves)
+    return np.stack([np.asarray(c[:n], dtype=np.float64) for c in curves])
+
+
+def _mean_and_half(stack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column: mean of the finite values and 1.96 standard errors (0 below two).
+
+    NaN where a column has no finite value, without numpy's empty-slice warnings.
+    """
+    finite = np.isfinite(stack)
+    count = finite.sum(axis=0)
+    values = np.where(finite, stack, 0.0)
+    mean = np.divide(values.sum(axis=0), count, out=np.full(count.shape, np.nan), where=count > 0)
+    dev = np.where(finite, stack - mean, 0.0)
+    var = np.divide((dev**2).sum(axis=0), count - 1, out=np.zeros(count.shape), where=count > 1)
+    half = 1.96 * np.sqrt(np.divide(var, count, out=np.zeros(count.shape), where=count > 0))
+    return mean, half
+
+
 def _band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean over seeds and a 95 % normal band (1.96 standard errors)."""
-    n = min(len(c) for c in curves)
-    stack = np.stack([c[:n] for c in curves])
-    mean = np.nanmean(stack, axis=0)
-    if len(curves) < 2:
-        return mean, mean, mean
-    half = 1.96 * np.nanstd(stack, axis=0, ddof=1) / np.sqrt(len(curves))
+    mean, half = _mean_and_half(_stack(curves))
     return mean, mean - half, mean + half
+
+
+def _log_band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Geometric mean over seeds and its 95 % band, both computed in log space.
+
+    For a log axis: the band is positive by construction (no streak down to zero), and
+    non-positive values (no learning step yet) are left out rather than plotted.
+    """
+    stack = _stack(curves)
+    positive = stack > 0
+    logs = np.where(positive, np.log(np.where(positive, stack, 1.0)), np.nan)
+    mean, half = _mean_and_half(logs)
+    return np.exp(mean), np.exp(mean - half), np.exp(mean + half)
+
+
+def _curves(result: dict[str, Any], kind: str, window: int) -> list[np.ndarray]:
+    """Per seed: the moving average of returns, or the TD loss per episode."""
+    series = [s for s in result["per_seed"][kind] if len(s)]
+    if kind == "returns":
+        return [moving_average(np.asarray(s, dtype=float), min(window, len(s))) for s in series]
+    return [np.asarray([np.nan if v is None else v for v in s], dtype=float) for s in series]
+
+
+# ---------------------------------------------------------------------------
+# Plots
+
+
+def _curve_plot(arms: list[Arm], kind: str, sigma: float, spec: Any, path: Path) -> str:
+    """Returns (linear, mean ± band) or TD losses (log, geometric mean ± band); the title."""
+    is_loss = kind == "losses"
+    title = "DQN TD loss" if is_loss else "moving average of return"
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for name, result in arms:
+        curves = _curves(result, kind, spec.trial.metrics.window)
+        if not curves or min(len(c) for c in curves) == 0:
+            continue
+        mean, low, high = (_log_band if is_loss else _band)(curves)
+        x = np.arange(1, len(mean) + 1)
+        is_base = name == "baseline"
+        (line,) = ax.plot(
+            x,
+            mean,
+            label=name,
+            color="black" if is_base else None,
+            linestyle="--" if is_base else "-",
+        )
+        ax.fill_between(x, low, high, alpha=0.15, color=line.get_color(), linewidth=0)
+    if is_loss:
+        ax.set_yscale("log")
+        how = "geometric mean over seeds, 95 % band in log space"
+    else:
+        ax.axhline(spec.trial.metrics.threshold, color="grey", linewidth=0.8)
+        how = "mean over seeds, 95 % band"
+    ax.set_xlabel("episode")
+    ax.set_ylabel(title)
+    ax.set_title(f"σ_env = {sigma:g}: {title} ({how})", fontsize=10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    _save(fig, path)
+    return title
+
+
+def _e2t_plot(arms: list[Arm], sigma: float, path: Path) -> None:
+    """Episodes to threshold per seed; seeds that never reached it drawn apart, at N + 1."""
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, (name, result) in enumerate(arms):
+        values = np.asarray(result["per_seed"]["episodes_to_threshold"], dtype=float)
+        reached = np.asarray(result["per_seed"]["reached"], dtype=bool)
+        x = i + np.linspace(-0.15, 0.15, len(values))
+        color = "black" if name == "baseline" else f"C{i % 10}"
+        ax.scatter(x[reached], values[reached], s=18, color=color)
+        ax.scatter(x[~reached], values[~reached], s=24, marker="x", color=color)
+    ax.set_xticks(range(len(arms)), [n for n, _ in arms], rotation=20, fontsize=7)
+    ax.set_ylabel("episodes to threshold")
+    ax.legend(
+        handles=[
+            Line2D([], [], marker="o", linestyle="", color="grey", label="reached"),
+            Line2D([], [], marker="x", linestyle="", color="grey", label="not reached (at N + 1)"),
+        ],
+        fontsize=7,
+    )
+    ax.set_title(f"σ_env = {sigma:g}: episodes to threshold per seed")
+    _save(fig, path)
+
+
+def _ae_plot(with_ae: list[tuple[dict[str, Any], dict[str, Any]]], path: Path) -> None:
+    """AE losses of seed 0: one colour per config; solid validation, dotted training."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    handles = []
+    for i, (t, result) in enumerate(with_ae):
+        ae, color = result["ae"], f"C{i % 10}"
+        steps = np.asarray(ae["eval_steps"][0])
+        ax.plot(steps, ae["val_loss"][0], color=color)
+        ax.plot(steps, ae["train_loss"][0], color=color, linestyle=":")
+        handles.append(Line2D([], [], color=color, label=_label(t)))
+    handles += [
+        Line2D([], [], color="grey", label="validation (solid)"),
+        Line2D([], [], color="grey", linestyle=":", label="training (dotted)"),
+    ]
+    ax.set_yscale("log")
+    ax.set_xlabel("autoencoder step")
+    ax.set_ylabel("loss: reconstruction + λ·contractive (seed 0)")
+    ax.set_title("autoencoder training and validation loss")
+    ax.legend(handles=handles, fontsize=6)
+    _save(fig, path)
 
 
 def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
@@ -62,90 +201,107 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     ranked = results.ranked_trials(spec, summary["trials"])
     full = {t["trial_id"]: r for t in ranked if (r := _final_result(exp_dir, t)) is not None}
-    window = spec.trial.metrics.window
     plots: list[tuple[str, str]] = []
     baselines = {
-        index: cache.get(results.baseline_key(spec.scenario_trial(sigma)))
-        for index, sigma in enumerate(spec.scenarios)
+        index: cache.get(results.scenario_baseline_key(exp_dir, spec, index))
+        for index in range(len(spec.scenarios))
+        if spec.baseline
     }
 
     for index, sigma in enumerate(spec.scenarios):
         shown = [t for t in ranked if t["scenario"] == index and t["trial_id"] in full][:top]
-        baseline = baselines[index]
+        baseline = baselines.get(index)
         arms = [(_label(t), full[t["trial_id"]]) for t in shown]
         if baseline is not None:
             arms.append(("baseline", baseline))
         if not arms:
             continue
-        suffix = f"scenario{index}"
-        for kind, title in (("returns", "moving average of return"), ("losses", "DQN TD loss")):
-            fig, ax = plt.subplots(figsize=(8, 4.5))
-            for name, result in arms:
-                series = result["per_seed"][kind]
-                curves = [
-                    moving_average(np.asarray(s, dtype=float), min(window, len(s)))
-                    if kind == "returns"
-                    else np.asarray([np.nan if v is None else v for v in s], dtype=float)
-                    for s in series
-                ]
-                mean, low, high = _band(curves)
-                x = np.arange(1, len(mean) + 1)
-                is_base = name == "baseline"
-                (line,) = ax.plot(
-                    x,
-                    mean,
-                    label=name,
-                    color="black" if is_base else None,
-                    linestyle="--" if is_base else "-",
-                )
-                ax.fill_between(x, low, high, alpha=0.15, color=line.get_color())
-            if kind == "returns":
-                ax.axhline(spec.trial.metrics.threshold, color="grey", linewidth=0.8)
-            else:
-                ax.set_yscale("log")
-            ax.set_xlabel("episode")
-            ax.set_ylabel(title)
-            ax.set_title(f"σ_env = {sigma:g}: {title} (mean over seeds, 95 % band)")
-            ax.legend(fontsize=7)
-            name = f"{kind}_{suffix}.png"
-            _save(fig, out_dir / name)
+        for kind in ("returns", "losses"):
+            name = f"{kind}_scenario{index}.png"
+            title = _curve_plot(arms, kind, sigma, spec, out_dir / name)
             plots.append((f"σ_env = {sigma:g}: {title}", name))
-
-        # Episodes to threshold per config, one dot per seed, with the baseline.
-        fig, ax = plt.subplots(figsize=(8, 4))
-        for i, (_, result) in enumerate(arms):
-            values = result["per_seed"]["episodes_to_threshold"]
-            jitter = np.linspace(-0.15, 0.15, len(values))
-            ax.scatter(np.full(len(values), i) + jitter, values, s=18)
-        ax.set_xticks(range(len(arms)), [n for n, _ in arms], rotation=20, fontsize=7)
-        ax.set_ylabel("episodes to threshold (censored at budget)")
-        ax.set_title(f"σ_env = {sigma:g}: episodes to threshold per seed")
-        name = f"episodes_to_threshold_{suffix}.png"
-        _save(fig, out_dir / name)
+        name = f"episodes_to_threshold_scenario{index}.png"
+        _e2t_plot(arms, sigma, out_dir / name)
         plots.append((f"σ_env = {sigma:g}: episodes to threshold", name))
 
-    # Autoencoder losses per trial.
     with_ae = [(t, full[t["trial_id"]]) for t in ranked if full.get(t["trial_id"], {}).get("ae")]
     if with_ae:
-        fig, ax = plt.subplots(figsize=(8, 4.5))
-        for t, result in with_ae[:top]:
-            ae = result["ae"]
-            steps = np.asarray(ae["eval_steps"][0])
-            ax.plot(steps, ae["val_loss"][0], label=f"{_label(t)} (val)")
-            ax.plot(steps, ae["train_loss"][0], linestyle=":", label=f"{_label(t)} (train)")
-        ax.set_yscale("log")
-        ax.set_xlabel("autoencoder step")
-        ax.set_ylabel("loss (seed 0)")
-        ax.set_title("autoencoder training and validation loss")
-        ax.legend(fontsize=6)
-        _save(fig, out_dir / "autoencoder_loss.png")
+        _ae_plot(with_ae[:top], out_dir / "autoencoder_loss.png")
         plots.append(("autoencoder losses", "autoencoder_loss.png"))
 
     plots += _optuna_plots(exp_dir, spec, out_dir)
     report = out_dir / "report.md"
     early = _early_advantage(spec, ranked, full, baselines)
-    report.write_text(_markdown(spec, summary, ranked, full, plots, early))
+    paired = _paired(spec, ranked, full, baselines)
+    text = _markdown(spec, summary, ranked, full, baselines, plots, early, paired)
+    from aesweep.confirm import load_confirmation
+
+    confirmation = load_confirmation(exp_dir)
+    if confirmation is not None:
+        text += "\n" + _confirmed_markdown(confirmation)
+    report.write_text(text)
     return report
+
+
+def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
+    """Searched and confirmed estimates side by side: how much the search's figure shrank."""
+    from aesweep.confirm import objective_text
+
+    metric = confirmation["objective"]["metric"]
+    episodes = confirmation["episodes"]
+    lines = [
+        "## Confirmed on fresh seeds",
+        "",
+        f"The top {len(confirmation['candidates'])} configs re-run on "
+        f"{confirmation['seeds']} seeds no trial of the search used (trial seed "
+        f"{confirmation['seed']}) x {episodes} episodes, each against a baseline on those "
+        "same seeds. The best of many noisy trials is biased upward: quote these figures.",
+        "",
+        f"| confirmed rank | searched rank | config | {metric} searched | {metric} confirmed "
+        "| episodes to threshold | gain | AUC Δ | P(improvement) |",
+        "|---:|---:|---|---|---|---|---|---|---:|",
+    ]
+    for row in confirmation["candidates"]:
+        confirmed = row.get("confirmed")
+        searched = objective_text(row, metric, "searched")
+        label = _label(row)
+        if confirmed is None:
+            lines.append(f"| - | {row['rank_searched']} | {label} | {searched} | not finished |")
+            continue
+        aggregate = confirmed["aggregate"]
+        gain = confirmed.get("gain") or {}
+        gain_aggregate = gain.get("aggregate") or {}
+        improvement = (gain.get("probability_of_improvement") or {}).get("episodes_to_threshold")
+        lines.append(
+            f"| {row['rank_confirmed']} | {row['rank_searched']} | {label} | {searched} | "
+            f"{objective_text(row, metric, 'confirmed')} | "
+            f"{format_stat(aggregate.get('episodes_to_threshold'), 1, episodes)} | "
+            f"{format_gain(gain_aggregate.get('gain'))} | "
+            f"{format_stat(gain_aggregate.get('auc_delta'), 1)} | "
+            f"{'-' if improvement is None else f'{improvement:.2f}'} |"
+        )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _importances(study: Any, sign: float) -> dict[str, float]:
+    """Optuna's importances, or {} when they would say nothing (too few distinct trials)."""
+    import optuna
+
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    if len({t.values[0] for t in done}) < 2:
+        return {}
+    with warnings.catch_warnings():
+        # Expected: the objective is already negated when maximised (see below).
+        warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+        # Equal importances are Optuna's way of saying it cannot tell: show none.
+        warnings.filterwarnings("error", message=".*[Ii]mportances will be equal")
+        try:
+            return dict(
+                optuna.importance.get_param_importances(study, target=lambda t: sign * t.values[0])
+            )
+        except (UserWarning, RuntimeError, ValueError, ZeroDivisionError):
+            return {}
 
 
 def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, str]]:
@@ -181,14 +337,7 @@ def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, st
         name = f"optuna_history_scenario{index}.png"
         _save(fig, out_dir / name)
         out.append((f"Optuna optimisation history, scenario {index}", name))
-        try:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator")
-                importances = optuna.importance.get_param_importances(
-                    study, target=lambda t: sign * t.values[0]
-                )
-        except (RuntimeError, ValueError, ZeroDivisionError):
-            importances = {}
+        importances = _importances(study, sign)
         if importances:
             fig, ax = plt.subplots(figsize=(7, 3))
             ax.barh(list(importances), list(importances.values()))
@@ -198,6 +347,10 @@ def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, st
             _save(fig, out_dir / name)
             out.append((f"Optuna parameter importances, scenario {index}", name))
     return out
+
+
+# ---------------------------------------------------------------------------
+# The table
 
 
 def _early_advantage(
@@ -221,57 +374,164 @@ def _early_advantage(
     return out
 
 
+def _paired(
+    spec: Any,
+    ranked: list[dict[str, Any]],
+    full: dict[str, dict[str, Any]],
+    baselines: dict[int, dict[str, Any] | None],
+) -> dict[str, dict[str, Any]]:
+    """Per trial: its gain and auc_delta from the full results, as the summary computes
+    them from the last report (so the two agree); the summary's where no full result."""
+    out = {}
+    for t in ranked:
+        result, baseline = full.get(t["trial_id"]), baselines.get(t["scenario"])
+        if result is None or baseline is None:
+            if t.get("gain"):
+                out[t["trial_id"]] = t["gain"]
+            continue
+        episodes = result["config"]["budget"]["episodes"]
+        last = {
+            "per_seed_episodes_to_threshold": result["per_seed"]["episodes_to_threshold"],
+            "per_seed_auc": result["per_seed"]["auc"],
+            "episodes": episodes,
+        }
+        out[t["trial_id"]] = results.trial_gain(last, baseline, episodes, spec.trial.seed)
+    return out
+
+
+_HEADERS = {
+    "episodes_to_threshold": "episodes to threshold",
+    "steps_to_threshold": "steps to threshold",
+    "gain": "gain",
+    "probability_of_improvement": "P(improvement)",
+    "early_delta": "early Δ return",
+    "reached": "reached",
+    "auc": "AUC",
+    "auc_delta": "AUC Δ",
+    "early_return": "early return",
+    "final_return": "final return",
+    "eval_return": "eval return",
+    "moving_avg": "moving average",
+}
+_COLUMNS = (
+    "episodes_to_threshold",
+    "gain",
+    "probability_of_improvement",
+    "early_delta",
+    "reached",
+    "auc",
+    "auc_delta",
+    "final_return",
+    "eval_return",
+)
+_ARM_METRICS = (
+    "episodes_to_threshold",
+    "steps_to_threshold",
+    "auc",
+    "early_return",
+    "final_return",
+    "eval_return",
+)
+
+
+def _columns(objective: str) -> list[str]:
+    """The table's columns: always the objective's (inserted before final return)."""
+    columns = list(_COLUMNS)
+    if objective not in columns:
+        columns.insert(columns.index("final_return"), objective)
+    return columns
+
+
+def _arm_cell(metric: str, result: dict[str, Any] | None, trial: dict[str, Any] | None) -> str:
+    """An arm's metric: IQM [CI] from its full result, else the summary's figure."""
+    censor = (result or {}).get("censoring") or (trial or {}).get("censoring") or {}
+    above = {
+        "episodes_to_threshold": censor.get("episodes"),
+        "steps_to_threshold": censor.get("step_ceiling"),
+    }.get(metric)
+    if result is not None:
+        if metric == "reached":
+            reached = result["per_seed"]["reached"]
+            return f"{sum(reached)}/{len(reached)}"
+        digits = 0 if metric == "steps_to_threshold" else 1
+        return format_stat(result["aggregate"].get(metric), digits, above)
+    if trial is not None and metric in _ARM_METRICS:
+        return results.format_metric(trial, metric)
+    return "-"
+
+
+def _trial_cells(
+    columns: list[str],
+    t: dict[str, Any],
+    result: dict[str, Any] | None,
+    gain: dict[str, Any],
+    early: dict[str, Any] | None,
+) -> list[str]:
+    """A trial's row after rank, σ_env and config."""
+    paired: dict[str, Callable[[], str]] = {
+        "gain": lambda: format_gain(gain),
+        "probability_of_improvement": lambda: format_number(
+            gain.get("probability_of_improvement"), 2
+        ),
+        "early_delta": lambda: format_stat(early),
+        "auc_delta": lambda: format_stat(gain.get("auc_delta")),
+    }
+    return [paired[c]() if c in paired else _arm_cell(c, result, t) for c in columns]
+
+
 def _markdown(
     spec: Any,
     summary: dict[str, Any],
     ranked: list[dict[str, Any]],
     full: dict[str, dict[str, Any]],
+    baselines: dict[int, dict[str, Any] | None],
     plots: list[tuple[str, str]],
     early: dict[str, dict[str, Any]],
+    paired: dict[str, dict[str, Any]],
 ) -> str:
+    objective = spec.objectives[0]
+    columns = _columns(objective.metric)
+    left_out = summary["num_trials"] - len(ranked)
+    episodes = spec.trial.budget.episodes
+    bounds = {str(g.get("bound")) for g in paired.values()} & set(BOUND_NOTES)
     lines = [f"# Sweep `{spec.name}`", ""]
-    running = summary["num_trials"] - len(ranked)
-    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
     lines.append(
-        f"{summary['num_trials']} trials ({counts})"
-        + (f"; {running} not finished are left out" if running else "")
-        + f". Objective: {spec.objectives[0].mode} {spec.objectives[0].metric}. "
-        "IQM over seeds with its 95 % bootstrap CI; gain = baseline episodes to threshold / "
-        "augmented, per seed; early Δ = augmented minus baseline mean return over the first "
-        f"{max(1, spec.trial.budget.episodes // 4)} episodes, per seed."
+        results.progress_line(summary)
+        + (f"; {left_out} not terminated are left out" if left_out else "")
+        + f". Objective: {objective.mode} {objective.metric}; ranked by "
+        + ", then ".join(summary["ranking"])
+        + "."
     )
     lines += [
         "",
-        "| rank | σ_env | config | episodes to threshold | gain | P(improvement) "
-        "| early Δ return | final return | eval return |",
-        "|---:|---:|---|---|---|---:|---|---:|---:|",
+        "- IQM over seeds with its 95 % bootstrap CI. `> N`: the threshold was not reached "
+        "within the budget of N episodes (censored at N + 1; steps at C + 1).",
+        "- gain: geometric mean over seeds of baseline / augmented episodes to threshold, "
+        "with its 95 % bootstrap CI. P(improvement): the chance that an augmented seed "
+        "reaches the threshold sooner than a baseline seed (all pairs, ties count a half).",
+        "- AUC Δ: augmented minus baseline mean return over all episodes, per seed; early Δ: "
+        f"the same over the first {max(1, episodes // 4)} episodes.",
+        *(f"- {BOUND_NOTES[b]}" for b in sorted(bounds)),
+        "",
     ]
+    header = [_HEADERS[c] + (" (objective)" if c == objective.metric else "") for c in columns]
+    lines.append("| rank | σ_env | config | " + " | ".join(header) + " |")
+    lines.append("|---:|---:|---| " + " | ".join("---" for _ in columns) + " |")
     for rank, t in enumerate(ranked, 1):
-        gain = t.get("gain") or {}
-        m = t["metrics"]
-        result = full.get(t["trial_id"])
-        if result is not None:
-            e2t = format_stat(result["aggregate"]["episodes_to_threshold"])
-        else:
-            e2t = _num(m.get("episodes_to_threshold"))
-        lines.append(
-            f"| {rank} | {t['obs_noise_std']:g} | {_label(t)} | {e2t} | {format_stat(gain, 2)} | "
-            f"{_num(gain.get('probability_of_improvement'), 2)} | "
-            f"{format_stat(early.get(t['trial_id']))} | {_num(m.get('final_return'))} | "
-            f"{_num(m.get('eval_return'))} |"
-        )
-    for b in summary["baselines"]:
-        agg = b.get("aggregate") or {}
-        lines.append(
-            f"| base | {b['obs_noise_std']:g} | baseline DQN "
-            f"| {format_stat(agg.get('episodes_to_threshold'))} | | | "
-            f"| {format_stat(agg.get('final_return'))} | {format_stat(agg.get('eval_return'))} |"
-        )
+        trial_id = t["trial_id"]
+        gain = paired.get(trial_id) or {}
+        cells = _trial_cells(columns, t, full.get(trial_id), gain, early.get(trial_id))
+        config = _label(t) + results.figure_mark(t)
+        row = [str(rank), f"{t['obs_noise_std']:g}", config, *cells]
+        lines.append("| " + " | ".join(row) + " |")
+    for index, sigma in enumerate(spec.scenarios):
+        baseline = baselines.get(index)
+        if baseline is None:
+            continue
+        arm_columns = (*_ARM_METRICS, "reached")
+        cells = [_arm_cell(c, baseline, None) if c in arm_columns else "" for c in columns]
+        lines.append(f"| base | {sigma:g} | baseline DQN | " + " | ".join(cells) + " |")
     lines.append("")
     for title, name in plots:
         lines += [f"## {title}", "", f"![{title}]({name})", ""]
     return "\n".join(lines)
-
-
-def _num(value: Any, digits: int = 1) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"

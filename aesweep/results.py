@@ -18,12 +18,23 @@ import numpy as np
 import aesweep
 from aesweep.config import TrialConfig
 from aesweep.jsonio import write_json_atomic
-from aesweep.metrics import METRIC_NAMES, aggregate, gains, probability_of_improvement
+from aesweep.metrics import (
+    DIRECTIONS,
+    METRIC_NAMES,
+    auc_delta,
+    censoring,
+    format_gain,
+    format_number,
+    paired_gain,
+    probability_of_improvement,
+)
 from aesweep.seeding import stream
 from aesweep.space import SweepSpec, sweep_spec_from_dict
 from aesweep.yamlio import load_yaml_mapping
 
 RESULT_FILE = "result.json"  # a finished trial's full result, in its final checkpoint
+# The Tune trial that runs a scenario's paired baseline has this parameter (and no other).
+BASELINE_PARAM = "__baseline__"
 
 
 class SweepError(RuntimeError):
@@ -40,8 +51,15 @@ SUMMARY_FILE = "summary.json"
 BEST_FILE = "best.yaml"
 
 
-def baseline_key(trial: TrialConfig) -> str:
-    """What a baseline depends on: scenario, DQN, budget, metrics, seeds, package version."""
+def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> str:
+    """What a baseline depends on: scenario, DQN, budget, metrics, seeds, and the code.
+
+    ``code`` (default :func:`aesweep.fingerprint.baseline_fingerprint`): the source of
+    every module the baseline's result depends on, and the torch, numpy, gymnasium and
+    Box2D versions, so a changed DQN never reuses a stale baseline.
+    """
+    from aesweep.fingerprint import baseline_fingerprint
+
     data = trial.to_dict()
     key = {
         "scenario": data["scenario"],
@@ -50,6 +68,7 @@ def baseline_key(trial: TrialConfig) -> str:
         "metrics": data["metrics"],
         "seeds": trial.seed_list,
         "version": aesweep.__version__,
+        "code": code if code is not None else baseline_fingerprint(),
     }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
     return digest[:20]
@@ -72,6 +91,18 @@ class BaselineCache:
         write_json_atomic(self.path(key), result)
 
 
+def scenario_baseline_key(exp_dir: Path, spec: SweepSpec, index: int) -> str:
+    """The baseline key a sweep's scenario recorded when it started (else today's).
+
+    Recorded, because the key holds a fingerprint of the code: after an edit, an old
+    sweep must still be read against the baseline it ran beside.
+    """
+    meta_file = exp_dir / f"scenario-{index}.baseline.json"
+    if meta_file.exists():
+        return str(json.loads(meta_file.read_text())["key"])
+    return baseline_key(spec.scenario_trial(spec.scenarios[index]))
+
+
 def scenario_folder(exp_dir: Path, index: int) -> Path:
     return exp_dir / f"scenario-{index}"
 
@@ -80,6 +111,8 @@ def load_experiment_spec(exp_dir: Path) -> SweepSpec:
     from aesweep.config import ConfigError
 
     path = exp_dir / SPEC_FILE
+    if not exp_dir.exists():
+        raise ConfigError("", f"{exp_dir}: no such folder")
     if not path.exists():
         raise ConfigError("", f"{exp_dir}: not a sweep folder (no {SPEC_FILE})")
     data = load_yaml_mapping(path, error=ConfigError)
@@ -101,6 +134,8 @@ def _trial_rows(exp_dir: Path, index: int) -> list[dict[str, Any]]:
         if not params_file.exists():
             continue
         params = json.loads(params_file.read_text())
+        if params.get(BASELINE_PARAM):
+            continue  # the baseline's own trial: in the cache and the baselines section
         reports = []
         result_file = trial_dir / "result.json"
         if result_file.exists():
@@ -175,7 +210,13 @@ def _error_reason(trial_dir: Path) -> str | None:
 
 
 def summarize(exp_dir: Path) -> dict[str, Any]:
-    """Every trial with its config, status, final metrics and gain; the best; baselines."""
+    """Every trial with its config, status, final metrics and gain; the best; baselines.
+
+    A trial's ``gain`` is :func:`aesweep.metrics.paired_gain` of its last report against
+    the baseline, with ``probability_of_improvement`` (episodes to threshold) and
+    ``auc_delta`` (None when the report has no per-seed auc). ``ranking`` states the
+    order of :func:`ranked_trials`; ``planned_trials`` the sweep's size.
+    """
     spec = load_experiment_spec(exp_dir)
     cache = BaselineCache(exp_dir.parent / "baselines")
     trials: list[dict[str, Any]] = []
@@ -184,7 +225,7 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
         base = spec.scenario_trial(sigma)
         baseline = None
         if spec.baseline:
-            key = baseline_key(base)
+            key = scenario_baseline_key(exp_dir, spec, index)
             baseline = cache.get(key)
             meta_file = exp_dir / f"scenario-{index}.baseline.json"
             meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
@@ -215,23 +256,17 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
                 "status": status,
                 "finished_budget": bool(last.get("finished_budget")),
                 "episodes": last.get("episodes"),
+                "censoring": _censoring(trial_config),
                 "metrics": {k: last.get(k) for k in _REPORTED if k in last},
                 "node_id": last.get("node_id"),
                 "pid": last.get("pid"),
+                "duplicate_of": last.get("duplicate_of"),
                 "error": _error_reason(row["trial_dir"]) if status == "ERROR" else None,
             }
             # An early-stopped trial's last report censors unfinished seeds at the budget.
-            per_seed = last.get("per_seed_episodes_to_threshold")
-            if baseline is not None and per_seed is not None:
-                base_e2t = baseline["per_seed"]["episodes_to_threshold"]
-                seed_gains = gains(base_e2t, per_seed)
-                entry["gain"] = {
-                    "per_seed": seed_gains,
-                    **aggregate(seed_gains, stream(spec.trial.seed, "bootstrap")),
-                    "probability_of_improvement": probability_of_improvement(
-                        per_seed, base_e2t, lower_is_better=True
-                    ),
-                }
+            if baseline is not None and last.get("per_seed_episodes_to_threshold") is not None:
+                episodes = trial_config["budget"]["episodes"]
+                entry["gain"] = trial_gain(last, baseline, episodes, spec.trial.seed)
             trials.append(entry)
     best = _best_trial(spec, trials)
     return {
@@ -239,7 +274,9 @@ def summarize(exp_dir: Path) -> dict[str, Any]:
         "version": aesweep.__version__,
         "objective": [{"metric": o.metric, "mode": o.mode} for o in spec.objectives],
         "num_trials": len(trials),
+        "planned_trials": spec.num_samples * len(spec.scenarios),
         "status_counts": _counts(t["status"] for t in trials),
+        "ranking": ranking_text(spec),
         "trials": trials,
         "best": best,
         "baselines": baselines,
@@ -250,9 +287,48 @@ _REPORTED = (
     *METRIC_NAMES,
     "moving_avg",
     "gain",
+    "auc_delta",
     "probability_of_improvement",
     "env_steps",
 )
+
+
+def _censoring(trial_config: dict[str, Any]) -> dict[str, int] | None:
+    """N and C of a trial (None for an env without a time limit and no step cap)."""
+    try:
+        return censoring(trial_config).to_dict()
+    except ValueError:
+        return None
+
+
+def trial_gain(
+    last: dict[str, Any], baseline: dict[str, Any], budget_episodes: int, seed: int
+) -> dict[str, Any]:
+    """A trial's last report paired with the baseline: gain, P(improvement), auc_delta."""
+    boot = stream(seed, "bootstrap")
+    aug_e2t = last["per_seed_episodes_to_threshold"]
+    base = baseline["per_seed"]
+    # A trial stopped early (ASHA) ran fewer than N episodes on every seed.
+    complete = [bool(last.get("finished_budget"))] * len(aug_e2t)
+    gain = paired_gain(
+        base["episodes_to_threshold"],
+        aug_e2t,
+        budget_episodes,
+        boot,
+        [len(r) >= budget_episodes for r in base["returns"]],
+        complete,
+    )
+    gain["probability_of_improvement"] = probability_of_improvement(
+        aug_e2t, base["episodes_to_threshold"], lower_is_better=True
+    )
+    aug_auc = last.get("per_seed_auc")
+    gain["auc_delta"] = None
+    if aug_auc is not None:
+        # A running report's auc covers its first episodes: compare like with like.
+        done = int(last.get("episodes") or budget_episodes)
+        base_auc = [float(np.mean(r[:done])) for r in base["returns"]]
+        gain["auc_delta"] = auc_delta(base_auc, aug_auc, boot)
+    return gain
 
 
 def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -272,30 +348,101 @@ def _counts(values: Any) -> dict[str, int]:
     return out
 
 
+def metric_value(trial: dict[str, Any], metric: str) -> float | None:
+    """One metric of a summary trial: from its gain for gain metrics, else its report."""
+    gain = trial.get("gain") or {}
+    if metric == "gain":
+        value = gain.get("geometric_mean")
+    elif metric == "probability_of_improvement":
+        value = gain.get("probability_of_improvement")
+    elif metric == "auc_delta":
+        value = (gain.get("auc_delta") or {}).get("iqm")
+    else:
+        value = trial["metrics"].get(metric)
+    if value is None or not np.isfinite(float(value)):
+        return None
+    return float(value)
+
+
 def objective_value(spec: SweepSpec, trial: dict[str, Any]) -> float | None:
     """The first objective of a trial, from its metrics or its gain."""
-    metric = spec.objectives[0].metric
-    if metric == "gain":
-        return (trial.get("gain") or {}).get("iqm")
-    if metric == "probability_of_improvement":
-        return (trial.get("gain") or {}).get("probability_of_improvement")
-    value = trial["metrics"].get(metric)
-    return None if value is None else float(value)
+    return metric_value(trial, spec.objectives[0].metric)
+
+
+def ranking(spec: SweepSpec) -> list[tuple[str, str]]:
+    """(metric, mode) in the order trials are ranked: the objective, then tie-breaks.
+
+    The secondary metric is auc (max), or episodes_to_threshold (min) when the objective
+    is auc; then final_return (max). The trial id is only the last, deterministic resort.
+    """
+    primary = spec.objectives[0]
+    secondary = "episodes_to_threshold" if primary.metric == "auc" else "auc"
+    keys: list[tuple[str, str]] = [(primary.metric, primary.mode)]
+    keys += [(m, DIRECTIONS[m]) for m in (secondary, "final_return") if m != primary.metric]
+    return keys
+
+
+def ranking_text(spec: SweepSpec) -> list[str]:
+    """:func:`ranking` as stated in summary.json: ``["auc desc", ..., "trial_id asc"]``."""
+    order = {"min": "asc", "max": "desc"}
+    return [f"{metric} {order[mode]}" for metric, mode in ranking(spec)] + ["trial_id asc"]
 
 
 def ranked_trials(spec: SweepSpec, trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Trials that ran to the end of their budget (or were stopped early), best first."""
-    sign = 1.0 if spec.objectives[0].mode == "min" else -1.0
-    scored = [
-        (sign * v, i, t)
-        for i, t in enumerate(trials)
-        if t["status"] == "TERMINATED"
-        and (v := objective_value(spec, t)) is not None
-        and np.isfinite(v)
+    """Terminated trials with an objective value, best first, ties broken by
+    :func:`ranking` (a missing tie-break value ranks last)."""
+    keys = ranking(spec)
+
+    def sort_key(trial: dict[str, Any]) -> tuple[Any, ...]:
+        parts: list[tuple[bool, float]] = []
+        for metric, mode in keys:
+            value = metric_value(trial, metric)
+            sign = 1.0 if mode == "min" else -1.0
+            parts.append((value is None, 0.0 if value is None else sign * value))
+        return (*parts, str(trial["trial_id"]))
+
+    done = [
+        t for t in trials if t["status"] == "TERMINATED" and objective_value(spec, t) is not None
     ]
-    return [t for _, _, t in sorted(scored, key=lambda s: (s[0], s[1]))]
+    return sorted(done, key=sort_key)
 
 
 def _best_trial(spec: SweepSpec, trials: list[dict[str, Any]]) -> dict[str, Any] | None:
     ranked = ranked_trials(spec, trials)
     return ranked[0] if ranked else None
+
+
+# ---------------------------------------------------------------------------
+# Showing trials (status, the best line, report.md)
+
+DONE_STATUSES = ("TERMINATED", "ERROR")
+
+
+def progress_line(summary: dict[str, Any]) -> str:
+    """``3 trials (2 terminated, 1 running); 2 of 4 planned done``."""
+    counts = ", ".join(f"{n} {s.lower()}" for s, n in sorted(summary["status_counts"].items()))
+    done = sum(summary["status_counts"].get(s, 0) for s in DONE_STATUSES)
+    planned = summary.get("planned_trials")
+    line = f"{summary['num_trials']} trials ({counts})"
+    return line + (f"; {done} of {planned} planned done" if planned is not None else "")
+
+
+def figure_mark(trial: dict[str, Any]) -> str:
+    """How far a trial's figures go: "" at the end of its budget, else why not."""
+    if trial.get("finished_budget"):
+        return ""
+    return {"TERMINATED": " (stopped)", "ERROR": " (failed)"}.get(trial["status"], " (running)")
+
+
+def censored_above(trial: dict[str, Any], metric: str) -> float | None:
+    """The level above which ``metric`` means "not reached": N or C, else None."""
+    censor = trial.get("censoring") or {}
+    key = {"episodes_to_threshold": "episodes", "steps_to_threshold": "step_ceiling"}.get(metric)
+    return censor.get(key) if key else None
+
+
+def format_metric(trial: dict[str, Any], metric: str, digits: int = 1) -> str:
+    """A summary trial's metric for a table: "> N" when censored, a gain with its bound."""
+    if metric == "gain":
+        return format_gain(trial.get("gain"), ci=False)
+    return format_number(metric_value(trial, metric), digits, censored_above(trial, metric))

@@ -1,17 +1,22 @@
 """Named random streams: one seed splits into independent generators, one per purpose.
 
-Nothing in aesweep touches a global RNG. Agent k of a trial uses seed ``seed + k``; every
-purpose (AE init, noise, Q init, exploration, replay sampling, env resets, ...) gets its
-own stream from ``(agent_seed, name)``, so changing how one stream is consumed never
-shifts another, and agent k's streams do not depend on how many agents run beside it.
+Nothing in aesweep touches a global RNG. Agent k of a trial with seed s draws from
+:func:`agent_seed` ``(s, k)``: entropy from ``SeedSequence([s, k])``, never ``s + k``, so
+trials with seeds 0 and 1 share no agent. Every purpose (AE init, noise, Q init,
+exploration, replay sampling, env resets, ...) gets its own stream from
+``(agent seed, name)``, so changing how one stream is consumed never shifts another,
+and agent k's streams do not depend on how many agents run beside it.
 """
 
 from __future__ import annotations
 
 import zlib
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 STREAMS = (
     "ae_init",  # autoencoder weight init
@@ -28,6 +33,12 @@ STREAMS = (
 )
 
 
+def agent_seed(seed: int, agent: int) -> int:
+    """Agent ``agent``'s seed in a trial with seed ``seed``: 63 bits of independent entropy."""
+    words = np.random.SeedSequence([seed, agent]).generate_state(2, np.uint32)
+    return (int(words[0]) << 31) ^ int(words[1])
+
+
 def _name_key(name: str) -> int:
     if name not in STREAMS:
         raise KeyError(f"unknown random stream {name!r}; known: {', '.join(STREAMS)}")
@@ -42,6 +53,8 @@ def stream(seed: int, name: str) -> np.random.Generator:
 
 def torch_generator(seed: int, name: str) -> torch.Generator:
     """A CPU torch generator for purpose ``name`` of agent seed ``seed``."""
+    import torch
+
     gen = torch.Generator()
     gen.manual_seed(int(stream(seed, name).integers(2**63 - 1)))
     return gen

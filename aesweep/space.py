@@ -9,8 +9,9 @@ A ``space.yaml`` is a trial config with these extra top-level keys::
       ae.bounds: {type: choice, values: [env, paper]}
       # or {type: grid, values: [2, 4, 12]}: every value is run (all params must be grid)
     search: {sampler: tpe, num_samples: 20, max_concurrent: 2, seed: 0}
-    objective: {metric: episodes_to_threshold, mode: min}    # or a list (nsga2)
-    scheduler: {type: asha, metric: auc, mode: max, grace_period: 100,
+    objective: {metric: auc}        # default; mode follows the metric; or a list (nsga2)
+    confirm: {top: 3, seeds: 8, episodes: 1000}   # re-run the top on fresh seeds
+    scheduler: {type: asha, metric: auc, grace_period: 100,
                 max_t: 1000, reduction_factor: 2}
     resources: {cpus_per_trial: 1}
     scenarios: [0.01, 0.05]        # σ_env values: one sub-sweep each, never searched
@@ -22,6 +23,7 @@ A ``space.yaml`` is a trial config with these extra top-level keys::
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import itertools
 import math
@@ -31,28 +33,47 @@ from pathlib import Path
 from typing import Any, Literal
 
 from aesweep.config import (
+    MAX_EPISODES,
+    MAX_SEEDS,
     ConfigError,
     TrialConfig,
     _rules,
+    _size,
     at_least,
+    at_most,
     build,
+    check_memory,
+    field_type,
     greater_than,
     set_dotted,
 )
+from aesweep.metrics import DIRECTIONS
 from aesweep.yamlio import load_yaml_mapping
 
 # Objective metrics a trial reports (IQM across its seeds), and which way is better.
 OBJECTIVE_METRICS = {
-    "episodes_to_threshold": "min",
-    "steps_to_threshold": "min",
-    "auc": "max",
-    "final_return": "max",
-    "eval_return": "max",
-    "gain": "max",
-    "probability_of_improvement": "max",
+    name: DIRECTIONS[name]
+    for name in (
+        "episodes_to_threshold",
+        "steps_to_threshold",
+        "auc",
+        "final_return",
+        "eval_return",
+        "gain",
+        "probability_of_improvement",
+    )
 }
-# Metrics reported while a trial runs, for schedulers.
-RUNNING_METRICS = {"auc": "max", "moving_avg": "max", "episodes_to_threshold": "min"}
+# Metrics reported while a trial runs (trainable.running_metrics), for schedulers.
+# (steps_to_threshold is reported too, but as the worst case until the end.)
+RUNNING_METRICS = {
+    name: DIRECTIONS[name] for name in ("auc", "moving_avg", "episodes_to_threshold")
+}
+# Upper bounds of the sweep's own sizes (the trial's are in config.py).
+MAX_TRIALS = 10_000  # trials per scenario (num_samples, or a grid's size)
+MAX_CONCURRENT = 256
+MAX_CPUS_PER_TRIAL = 256
+MAX_SCENARIOS = 100
+MAX_FAILURES = 100
 SAMPLERS = ("tpe", "random", "cmaes", "gp", "qmc", "nsga2", "grid")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
@@ -92,8 +113,8 @@ class ParamSpec:
 @dataclass(frozen=True)
 class SearchConfig:
     sampler: Literal["tpe", "random", "cmaes", "gp", "qmc", "nsga2", "grid"] = "tpe"
-    num_samples: int = field(default=10, metadata=_rules(at_least(1)))
-    max_concurrent: int = field(default=2, metadata=_rules(at_least(1)))
+    num_samples: int = field(default=10, metadata=_size(MAX_TRIALS))
+    max_concurrent: int = field(default=2, metadata=_size(MAX_CONCURRENT))
     seed: int = field(default=0, metadata=_rules(at_least(0)))
 
 
@@ -107,15 +128,26 @@ class Objective:
 class SchedulerConfig:
     type: Literal["none", "asha"] = "none"
     metric: str = "auc"
-    mode: Literal["min", "max"] = "max"
-    grace_period: int = field(default=100, metadata=_rules(at_least(1)))
-    max_t: int | None = field(default=None, metadata=_rules(at_least(1)))
+    mode: Literal["min", "max"] | None = None  # None: the metric's direction
+    grace_period: int = field(default=100, metadata=_size(MAX_EPISODES))
+    max_t: int | None = field(default=None, metadata=_size(MAX_EPISODES))
     reduction_factor: float = field(default=2.0, metadata=_rules(greater_than(1.0)))
 
 
 @dataclass(frozen=True)
+class ConfirmConfig:
+    """Re-run the top configs on fresh seeds after the search (``aesweep confirm``)."""
+
+    top: int = field(default=3, metadata=_size(100))
+    seeds: int = field(default=8, metadata=_size(MAX_SEEDS))
+    episodes: int | None = field(default=None, metadata=_size(MAX_EPISODES))  # None: budget
+
+
+@dataclass(frozen=True)
 class ResourcesConfig:
-    cpus_per_trial: float = field(default=1.0, metadata=_rules(greater_than(0.0)))
+    cpus_per_trial: float = field(
+        default=1.0, metadata=_rules(greater_than(0.0), at_most(MAX_CPUS_PER_TRIAL))
+    )
 
 
 @dataclass(frozen=True)
@@ -134,6 +166,7 @@ class SweepSpec:
     report_every: int
     checkpoint_every: int
     max_failures: int
+    confirm: ConfirmConfig | None = None
 
     @property
     def is_grid(self) -> bool:
@@ -172,6 +205,7 @@ class SweepSpec:
             "report_every": self.report_every,
             "checkpoint_every": self.checkpoint_every,
             "max_failures": self.max_failures,
+            "confirm": self.confirm.__dict__ if self.confirm else None,
         }
 
 
@@ -187,6 +221,7 @@ SWEEP_KEYS = (
     "report_every",
     "checkpoint_every",
     "max_failures",
+    "confirm",
 )
 
 
@@ -231,6 +266,7 @@ def _parse_param(path: str, raw: Any, trial: TrialConfig) -> ParamSpec:
     kind = raw.get("type")
     if kind not in ("int", "float", "choice", "grid"):
         raise ConfigError(f"{where}.type", f"must be int, float, choice or grid, got {kind!r}")
+    _check_range_kind(kind, path, where)
     if kind in ("choice", "grid"):
         values = raw.get("values")
         if not isinstance(values, list) or not values:
@@ -263,6 +299,17 @@ def _parse_param(path: str, raw: Any, trial: TrialConfig) -> ParamSpec:
     return ParamSpec(path, kind, low=low, high=high, log=log)
 
 
+def _check_range_kind(kind: str, path: str, where: str) -> None:
+    """A range must suit the field it sets: numbers only, and no fractions for an integer."""
+    tp = field_type(path)
+    if kind == "float" and tp is int:
+        raise ConfigError(
+            where, "a float range on an integer field would set fractions; use type: int"
+        )
+    if kind in ("int", "float") and tp not in (int, float):
+        raise ConfigError(where, f"an {kind} range needs a numeric field; use type: choice")
+
+
 def _check_trial_value(trial: TrialConfig, path: str, value: Any, where: str) -> None:
     """A searched value must make a valid trial config; the error names the space entry."""
     data = trial.to_dict()
@@ -273,9 +320,60 @@ def _check_trial_value(trial: TrialConfig, path: str, value: Any, where: str) ->
         raise ConfigError(where, err.message) from None
 
 
+def _check_space_memory(trial: TrialConfig, space: tuple[ParamSpec, ...]) -> None:
+    """Each value fits alone; the largest of every searched size together must fit too."""
+    top = {p.path: _largest(p) for p in space}
+    corner = _replaced(trial, top)
+    values = ", ".join(f"{path}={value}" for path, value in top.items())
+    check_memory(corner, "space", f"with every searched size at its largest ({values}) ")
+
+
+def _largest(p: ParamSpec) -> Any:
+    """The value of ``p`` that costs most memory: a range's high, a list's largest entry."""
+    if p.high is not None:  # a range
+        return int(p.high) if field_type(p.path) is int else p.high
+    numbers = [v for v in p.values if isinstance(v, int | float) and not isinstance(v, bool)]
+    if numbers:
+        return max(numbers)
+    lists = [v for v in p.values if isinstance(v, list)]
+    return max(lists, key=sum) if lists else p.values[0]
+
+
+def _replaced(trial: TrialConfig, values: dict[str, Any]) -> TrialConfig:
+    """``trial`` with dotted-path values swapped in, unvalidated (for estimates only)."""
+    sections: dict[str, dict[str, Any]] = {}
+    top: dict[str, Any] = {}
+    for dotted, value in values.items():
+        section, _, key = dotted.partition(".")
+        if key:
+            sections.setdefault(section, {})[key] = value
+        else:
+            top[section] = value
+    for section, changes in sections.items():
+        top[section] = dataclasses.replace(getattr(trial, section), **changes)
+    return dataclasses.replace(trial, **top)
+
+
+def _check_direction(metric: str, mode: Any, where: str) -> str:
+    """The mode of ``metric``: its direction; a ``mode`` given against it is refused."""
+    direction = DIRECTIONS[metric]
+    if mode is None:
+        return direction
+    if mode not in ("min", "max"):
+        raise ConfigError(where, f"must be 'min' or 'max', got {mode!r}")
+    if mode != direction:
+        better = "lower" if direction == "min" else "higher"
+        raise ConfigError(
+            where,
+            f"{mode!r} contradicts {metric}, where {better} is better: leave the mode out "
+            f"(it follows the metric) or set {direction!r}",
+        )
+    return direction
+
+
 def _parse_objectives(raw: Any) -> tuple[Objective, ...]:
-    if raw is None:
-        return (Objective("episodes_to_threshold", "min"),)
+    if raw is None:  # AUC never saturates; episodes to threshold is censored for most trials
+        return (Objective("auc", "max"),)
     items = raw if isinstance(raw, list) else [raw]
     if not items:
         raise ConfigError("objective", "must not be an empty list")
@@ -297,11 +395,39 @@ def _parse_objectives(raw: Any) -> tuple[Objective, ...]:
                 f"{where}.metric",
                 f"unknown metric {metric!r}{hint}; one of {', '.join(OBJECTIVE_METRICS)}",
             )
-        mode = item.get("mode", OBJECTIVE_METRICS[metric])
-        if mode not in ("min", "max"):
-            raise ConfigError(f"{where}.mode", f"must be 'min' or 'max', got {mode!r}")
-        out.append(Objective(metric, mode))
+        mode = _check_direction(metric, item.get("mode"), f"{where}.mode")
+        out.append(Objective(metric, "min" if mode == "min" else "max"))
     return tuple(out)
+
+
+def _parse_scheduler(raw: Any, trial: TrialConfig) -> SchedulerConfig:
+    """The scheduler, its mode from its metric; an ASHA that could never stop is refused."""
+    scheduler = build(SchedulerConfig, raw, "scheduler")
+    if scheduler.type != "asha":
+        mode = scheduler.mode or DIRECTIONS.get(scheduler.metric, "max")
+        return dataclasses.replace(scheduler, mode=mode)
+    if scheduler.metric not in RUNNING_METRICS:
+        raise ConfigError(
+            "scheduler.metric",
+            f"must be a running metric (reported while a trial runs): one of "
+            f"{', '.join(RUNNING_METRICS)}, got {scheduler.metric!r}",
+        )
+    mode = _check_direction(scheduler.metric, scheduler.mode, "scheduler.mode")
+    episodes = trial.budget.episodes
+    if (scheduler.max_t or 0) > episodes:
+        raise ConfigError("scheduler.max_t", f"must be <= budget.episodes ({episodes})")
+    limit = scheduler.max_t or episodes
+    if scheduler.grace_period >= limit:
+        given = isinstance(raw, dict) and "grace_period" in raw
+        limit_name = "scheduler.max_t" if scheduler.max_t else "budget.episodes"
+        raise ConfigError(
+            "scheduler.grace_period",
+            f"{scheduler.grace_period}{'' if given else ' (the default)'} is not below the "
+            f"{limit}-episode budget ({limit_name}), so ASHA could never stop a trial early: "
+            f"set scheduler.grace_period below {limit} (e.g. {max(1, limit // 4)}), "
+            "or use scheduler type none",
+        )
+    return dataclasses.replace(scheduler, mode="min" if mode == "min" else "max")
 
 
 def load_sweep_spec(path: str | Path) -> SweepSpec:
@@ -335,6 +461,10 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         raise ConfigError(
             f"space.{bad.path}", "cannot mix a grid with sampled values: make every entry a grid"
         )
+    grid = math.prod(len(p.values) for p in space) if space[0].type == "grid" else 0
+    if grid > MAX_TRIALS:
+        raise ConfigError("space", f"a grid of {grid} points; at most {MAX_TRIALS} per scenario")
+    _check_space_memory(trial, space)
 
     search = build(SearchConfig, data.get("search"), "search")
     objectives = _parse_objectives(data.get("objective"))
@@ -344,21 +474,7 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         )
     if search.sampler == "grid" and space and not all(p.type == "grid" for p in space):
         raise ConfigError("search.sampler", "'grid' needs every space entry to be a grid")
-    scheduler = build(SchedulerConfig, data.get("scheduler"), "scheduler")
-    if scheduler.type == "asha" and scheduler.metric not in RUNNING_METRICS:
-        raise ConfigError(
-            "scheduler.metric",
-            f"must be a running metric: one of {', '.join(RUNNING_METRICS)}, "
-            f"got {scheduler.metric!r}",
-        )
-    if scheduler.type == "asha" and (scheduler.max_t or 0) > trial.budget.episodes:
-        raise ConfigError(
-            "scheduler.max_t", f"must be <= budget.episodes ({trial.budget.episodes})"
-        )
-    if scheduler.type == "asha" and scheduler.grace_period > (
-        scheduler.max_t or trial.budget.episodes
-    ):
-        raise ConfigError("scheduler.grace_period", "must be <= max_t (or budget.episodes)")
+    scheduler = _parse_scheduler(data.get("scheduler"), trial)
     resources = build(ResourcesConfig, data.get("resources"), "resources")
 
     baseline = data.get("baseline", True)
@@ -381,21 +497,34 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
     else:
         if not isinstance(raw_scenarios, list) or not raw_scenarios:
             raise ConfigError("scenarios", "must be a non-empty list of obs_noise_std values")
+        if len(raw_scenarios) > MAX_SCENARIOS:
+            raise ConfigError(
+                "scenarios", f"must have at most {MAX_SCENARIOS} entries, got {len(raw_scenarios)}"
+            )
         for i, value in enumerate(raw_scenarios):
             _check_trial_value(trial, "scenario.obs_noise_std", value, f"scenarios[{i}]")
         scenarios = tuple(float(v) for v in raw_scenarios)
         if len(set(scenarios)) != len(scenarios):
             raise ConfigError("scenarios", "has duplicate values")
 
+    confirm = None
+    if data.get("confirm") is not None:
+        confirm = build(ConfirmConfig, data["confirm"], "confirm")
+        if confirm.episodes is not None and confirm.episodes < trial.metrics.window:
+            raise ConfigError(
+                "confirm.episodes",
+                f"must be >= metrics.window ({trial.metrics.window}), got {confirm.episodes}",
+            )
+
     counts = {}
-    for key, default, low in (
-        ("report_every", 10, 1),
-        ("checkpoint_every", 100, 1),
-        ("max_failures", 2, 0),
+    for key, default, low, high in (
+        ("report_every", 10, 1, MAX_EPISODES),
+        ("checkpoint_every", 100, 1, MAX_EPISODES),
+        ("max_failures", 2, 0, MAX_FAILURES),
     ):
         value = data.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ConfigError(key, f"must be an integer >= {low}, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise ConfigError(key, f"must be an integer in [{low}, {high}], got {value!r}")
         counts[key] = value
 
     return SweepSpec(
@@ -411,6 +540,7 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         report_every=counts["report_every"],
         checkpoint_every=counts["checkpoint_every"],
         max_failures=counts["max_failures"],
+        confirm=confirm,
     )
 
 
@@ -424,5 +554,5 @@ def grid_points(spec: SweepSpec) -> list[dict[str, Any]]:
 
 
 def is_sweep_file(data: dict[str, Any]) -> bool:
-    """A file with any sweep-only key is a sweep spec; otherwise a trial config."""
-    return any(key in data for key in SWEEP_KEYS if key != "name")
+    """A file with any sweep-only key (``name`` too) is a sweep spec; otherwise a trial config."""
+    return any(key in data for key in SWEEP_KEYS)

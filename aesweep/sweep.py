@@ -13,7 +13,9 @@ One of the two modules that import Ray (with ``trainable.py``). The experiment f
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import sys
 import threading
 import typing
 from collections.abc import Callable
@@ -24,11 +26,14 @@ import optuna
 import ray
 from ray import tune
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
-from ray.tune.search import ConcurrencyLimiter
+from ray.tune.search import ConcurrencyLimiter, Searcher
 from ray.tune.search.optuna import OptunaSearch
 
+from aesweep import auth, confirm
+from aesweep.config import TrialConfig
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
+    BASELINE_PARAM,
     BEST_FILE,
     JOURNAL_FILE,
     SPEC_FILE,
@@ -43,10 +48,12 @@ from aesweep.results import (
     summarize,
 )
 from aesweep.space import ParamSpec, SweepSpec
-from aesweep.trainable import baseline_task, train_trial
+from aesweep.trainable import confirm_trial, train_trial
 
 Printer = Callable[[str], None]
 
+# Objectives that cannot be scored before the baseline has finished.
+NEEDS_BASELINE = ("gain", "probability_of_improvement")
 # Times a scenario is restored in-process after Ray killed a trial's worker.
 MAX_RESTORES = 3
 
@@ -56,24 +63,71 @@ MAX_RESTORES = 3
 
 
 def connect(address: str | None, dashboard_host: str = "127.0.0.1") -> dict[str, Any]:
-    """Start a local Ray instance (dashboard on ``dashboard_host``) or join ``address``."""
+    """Start a local Ray instance (dashboard on ``dashboard_host``) or join ``address``.
+
+    Call :func:`aesweep.auth.prepare_client` before Ray is imported. Returns the
+    dashboard URL and where the token is (None: the connection uses no token).
+    """
     if ray.is_initialized():
-        return {"dashboard_url": None}
+        return {"dashboard_url": None, "token": auth.token_source()}
     if address:
-        # See enable_token_auth: RAY_AUTH_MODE must be set before Ray is imported.
-        info = ray.init(address=address, log_to_driver=False)
+        info = _join(address)
     else:
         info = ray.init(include_dashboard=True, dashboard_host=dashboard_host, log_to_driver=False)
     url = info.dashboard_url
-    return {"dashboard_url": f"http://{url}" if url else None}
+    token = auth.token_source() if os.environ.get(auth.MODE_VAR) == "token" else None
+    return {"dashboard_url": f"http://{url}" if url else None, "token": token}
 
 
-def dashboard_help(url: str | None) -> str:
+def _join(address: str) -> Any:
+    """``ray.init(address)`` with Ray's retry chatter held back; auth failures in one line.
+
+    A client without the cluster's token retries for about 20 s, printing a warning a
+    second from C++ straight to file descriptor 2, then raises a chain of exceptions.
+    """
+    import tempfile
+
+    source = auth.token_source() if os.environ.get(auth.MODE_VAR) == "token" else None
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            info = ray.init(address=address, log_to_driver=False)
+            error: BaseException | None = None
+        except Exception as exc:  # Ray raises ConnectionError, RuntimeError or its own
+            error = exc
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+        held.seek(0)
+        chatter = held.read().decode(errors="replace")
+    if error is None:
+        sys.stderr.write(chatter)
+        return info
+    chain: list[str] = []
+    cause: BaseException | None = error
+    while cause is not None:
+        chain.append(f"{type(cause).__name__}: {cause}")
+        cause = cause.__cause__ or cause.__context__
+    text = " ".join(chain) + chatter
+    if "InvalidAuthToken" in text or "AuthenticationError" in text:
+        if source is None:
+            raise SweepError(auth.missing_token_message(address)) from None
+        raise SweepError(auth.refused_token_message(address, source)) from None
+    first = str(error).splitlines()[0] if str(error) else type(error).__name__
+    raise SweepError(f"could not join the Ray cluster at {address}: {first}") from None
+
+
+def dashboard_help(url: str | None, token: str | None) -> str:
     if not url:
         return "Ray dashboard: not available on this cluster connection"
+    if token is None:
+        return f"Ray dashboard: {url} (this connection uses no token)"
     return (
-        f"Ray dashboard: {url} (token authentication: get the token with `ray get-auth-token`, "
-        "or from ~/.ray/auth_token; send it as 'Authorization: Bearer <token>')"
+        f"Ray dashboard: {url} (token authentication; the token is in {token}: a browser "
+        "asks for it once, API clients send 'Authorization: Bearer <token>'; a local "
+        "dashboard lives only as long as this run)"
     )
 
 
@@ -134,6 +188,56 @@ class _OptunaSearch(OptunaSearch):
         return
 
 
+class _BaselineFirst(Searcher):
+    """Suggests the scenario's paired baseline as the first trial, then the searcher's.
+
+    So the baseline is a Tune trial like the others: Tune counts its CPUs (on a small
+    machine ``max_concurrent`` neither oversubscribes nor stalls), checkpoints it, and a
+    resume continues it. Its results never reach Optuna. With ``hold`` (an objective
+    that needs the baseline) no other trial starts before the baseline has finished.
+    """
+
+    def __init__(self, searcher: Searcher, hold: bool) -> None:
+        super().__init__(metric=searcher.metric, mode=searcher.mode)
+        self.searcher = searcher
+        self.hold = hold
+        self.baseline_trial: str | None = None
+        self.baseline_done = False
+
+    def set_search_properties(
+        self, metric: str | None, mode: str | None, config: dict[str, Any], **spec: Any
+    ) -> bool:
+        return self.searcher.set_search_properties(metric, mode, config, **spec)
+
+    def suggest(self, trial_id: str) -> dict[str, Any] | None:
+        if self.baseline_trial is None:
+            self.baseline_trial = trial_id
+            return {BASELINE_PARAM: True}
+        if self.hold and not self.baseline_done:
+            return None  # asked again later
+        return self.searcher.suggest(trial_id)
+
+    def on_trial_result(self, trial_id: str, result: dict[str, Any]) -> None:
+        if trial_id != self.baseline_trial:
+            self.searcher.on_trial_result(trial_id, result)
+
+    def on_trial_complete(
+        self, trial_id: str, result: dict[str, Any] | None = None, error: bool = False
+    ) -> None:
+        if trial_id == self.baseline_trial:
+            self.baseline_done = True
+            return
+        self.searcher.on_trial_complete(trial_id, result=result, error=error)
+
+    # Tune saves a wrapper's own state with get_state and the wrapped searcher separately.
+    def get_state(self) -> dict[str, Any]:
+        return {"baseline_trial": self.baseline_trial, "baseline_done": self.baseline_done}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.baseline_trial = state["baseline_trial"]
+        self.baseline_done = state["baseline_done"]
+
+
 def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     s = optuna.samplers
     if spec.is_grid:
@@ -166,7 +270,12 @@ def study_name(spec: SweepSpec, index: int) -> str:
 
 
 def _make_tuner_parts(
-    spec: SweepSpec, index: int, exp_dir: Path, baseline: dict[str, Any] | None
+    spec: SweepSpec,
+    index: int,
+    exp_dir: Path,
+    baseline: dict[str, Any] | None,
+    cache: BaselineCache,
+    key: str,
 ) -> tuple[Any, tune.TuneConfig, tune.RunConfig]:
     sigma = spec.scenarios[index]
     base = spec.scenario_trial(sigma)
@@ -179,6 +288,8 @@ def _make_tuner_parts(
             baseline=baseline,
             threads=threads,
             checkpoint_every=spec.checkpoint_every,
+            baseline_cache=str(cache.folder) if spec.baseline else None,
+            baseline_key=key if spec.baseline else None,
         ),
         {"cpu": spec.resources.cpus_per_trial},
     )
@@ -193,7 +304,11 @@ def _make_tuner_parts(
         study_name=study_name(spec, index),
         storage=journal_storage(exp_dir),
     )
-    limited = ConcurrencyLimiter(searcher, max_concurrent=spec.search.max_concurrent)
+    limited: Searcher = ConcurrencyLimiter(searcher, max_concurrent=spec.search.max_concurrent)
+    computes_baseline = spec.baseline and baseline is None
+    if computes_baseline:
+        hold = any(o.metric in NEEDS_BASELINE for o in spec.objectives)
+        limited = _BaselineFirst(limited, hold=hold)
     scheduler: Any = FIFOScheduler()
     if spec.scheduler.type == "asha":
         scheduler = ASHAScheduler(
@@ -205,7 +320,9 @@ def _make_tuner_parts(
             reduction_factor=spec.scheduler.reduction_factor,
         )
     tune_config = tune.TuneConfig(
-        search_alg=limited, scheduler=scheduler, num_samples=spec.num_samples
+        search_alg=limited,
+        scheduler=scheduler,
+        num_samples=spec.num_samples + (1 if computes_baseline else 0),
     )
     run_config = tune.RunConfig(
         name=scenario_folder(exp_dir, index).name,
@@ -228,40 +345,27 @@ def _run_scenario(
     base = spec.scenario_trial(sigma)
     scenario_dir = scenario_folder(exp_dir, index)
     meta_path = exp_dir / f"scenario-{index}.baseline.json"
-    key = baseline_key(base)
+    # The key recorded when the sweep started: a resume pairs with the same baseline.
+    key = json.loads(meta_path.read_text())["key"] if meta_path.exists() else baseline_key(base)
     baseline = cache.get(key) if spec.baseline else None
     if spec.baseline and not meta_path.exists():
         write_json_atomic(meta_path, {"key": key, "cache_hit": baseline is not None})
     say(
         f"scenario {index}: obs_noise_std={sigma:g}, {spec.num_samples} trials"
-        + (f", baseline {key} ({'cached' if baseline else 'computing'})" if spec.baseline else "")
-    )
-    threads = max(1, int(spec.resources.cpus_per_trial))
-    baseline_ref = None
-    if spec.baseline and baseline is None:
-        baseline_ref = baseline_task.options(num_cpus=spec.resources.cpus_per_trial).remote(
-            base.to_dict(), threads
+        + (
+            f", baseline {key} ({'cached' if baseline else 'computed as a trial beside them'})"
+            if spec.baseline
+            else ""
         )
-        needs_baseline = {"gain", "probability_of_improvement"}
-        if any(o.metric in needs_baseline for o in spec.objectives):
-            say("  objective needs the baseline: computing it before the trials")
-            baseline = ray.get(baseline_ref)
-            cache.put(key, baseline)
-            baseline_ref = None
-
-    watcher = None
-    if baseline_ref is not None:
-        ref = baseline_ref
-
-        def store_baseline() -> None:
-            cache.put(key, ray.get(ref))
-
-        watcher = threading.Thread(target=store_baseline, daemon=True)
-        watcher.start()
-
+    )
     # Save Tune's experiment state often: after a driver crash, resume starts from it.
     os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")
-    trainable, tune_config, run_config = _make_tuner_parts(spec, index, exp_dir, baseline)
+    # Running reports carry no gain, and the baseline's trial reports other keys:
+    # Tune's check that every result holds the searcher's metric would stop the sweep.
+    os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
+    trainable, tune_config, run_config = _make_tuner_parts(
+        spec, index, exp_dir, baseline, cache, key
+    )
     for restores in range(MAX_RESTORES + 1):
         if (scenario_dir / "tuner.pkl").exists():
             tuner = tune.Tuner.restore(
@@ -290,8 +394,8 @@ def _run_scenario(
         raise SweepInterrupted(
             f"interrupted before every trial finished: `aesweep resume {exp_dir}` continues"
         )
-    if watcher is not None:
-        watcher.join()
+    if spec.baseline and cache.get(key) is None:
+        raise SweepError(f"scenario {index}: the baseline trial did not finish; see {scenario_dir}")
 
 
 def close_orphans(exp_dir: Path, spec: SweepSpec, index: int) -> int:
@@ -331,12 +435,150 @@ def run_experiment(exp_dir: Path, say: Printer) -> dict[str, Any]:
             say(f"scenario {index}: finished earlier, kept")
             continue
         _run_scenario(spec, index, exp_dir, cache, say)
+    summary = write_outputs(exp_dir)
+    note = censored_objective_note(spec, summary)
+    if note:
+        say(note)
+    settings = spec.confirm
+    if settings is not None and confirm.load_confirmation(exp_dir) is None:
+        summary = run_confirm(exp_dir, say)
+    return summary
+
+
+def censored_objective_note(spec: SweepSpec, summary: dict[str, Any]) -> str | None:
+    """One line when the objective was censored for most trials: TPE then saw a flat value."""
+    metric = spec.objectives[0].metric
+    if metric not in ("episodes_to_threshold", "steps_to_threshold"):
+        return None
+    budget = spec.trial.budget.episodes
+    values = [t["metrics"].get(metric) for t in summary["trials"] if t["status"] == "TERMINATED"]
+    values = [v for v in values if v is not None]
+    if metric == "episodes_to_threshold":
+        censored = [v for v in values if v > budget]
+    else:
+        reached = [t["metrics"].get("reached") for t in summary["trials"]]
+        censored = [r for r in reached if r is not None and r < 0.5]
+    if not values or 2 * len(censored) <= len(values):
+        return None
+    return (
+        f"note: {metric} was censored (threshold not reached by most seeds) in "
+        f"{len(censored)} of {len(values)} trials, so the searcher saw an almost flat "
+        "objective: `objective: {metric: auc, mode: max}` carries signal"
+    )
+
+
+def write_outputs(exp_dir: Path) -> dict[str, Any]:
+    """summary.json and best.yaml: the best *confirmed* config once there is one."""
+    spec = load_experiment_spec(exp_dir)
     summary = summarize(exp_dir)
+    confirmation = confirm.load_confirmation(exp_dir)
+    summary["confirmed"] = confirmation
     write_json_atomic(exp_dir / SUMMARY_FILE, summary)
-    if summary["best"] is not None:
+    best_confirmed = confirmation["best"] if confirmation else None
+    if confirmation and best_confirmed is not None:
+        write_yaml_atomic(
+            exp_dir / BEST_FILE,
+            best_confirmed["trial_config"],
+            header=(
+                f"# best confirmed config of sweep {spec.name!r}: trial "
+                f"{best_confirmed['trial_id']}, first on {confirmation['seeds']} fresh seeds "
+                f"(searched rank {best_confirmed['rank_searched']})\n"
+            ),
+        )
+    elif summary["best"] is not None:
         write_yaml_atomic(
             exp_dir / BEST_FILE,
             summary["best"]["trial_config"],
             header=f"# best trial of sweep {spec.name!r}: {summary['best']['trial_id']}\n",
         )
     return summary
+
+
+def run_confirm(
+    exp_dir: Path,
+    say: Printer,
+    top: int | None = None,
+    seeds: int | None = None,
+    episodes: int | None = None,
+) -> dict[str, Any]:
+    """Re-run the top configs on fresh seeds, each paired with a baseline on those seeds.
+
+    One Tune experiment in ``DIR/NAME/confirm``: every run (candidates and baselines not
+    in the cache) is a Tune trial, so Tune counts its CPUs and checkpoints it, and a
+    confirmation interrupted and started again continues where it stopped. Settings not
+    given come from the plan already made, else the spec's ``confirm``, else defaults.
+    """
+    spec = load_experiment_spec(exp_dir)
+    folder = exp_dir / confirm.CONFIRM_DIR
+    plan = confirm.load_plan(exp_dir)
+    asked = {"top": top, "seeds": seeds, "episodes": episodes}
+    if plan is None:
+        settings = confirm.settings(spec, **asked)
+        plan = confirm.make_plan(spec, summarize(exp_dir), **settings)
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(folder / confirm.PLAN_FILE, plan)
+    else:
+        differ = [f"{k} {v}" for k, v in asked.items() if v is not None and v != plan["asked"][k]]
+        if differ:
+            raise SweepError(
+                f"{folder} already holds a confirmation ({confirm.describe(plan)}), not "
+                f"{', '.join(differ)}: `aesweep confirm {exp_dir}` continues it; delete "
+                "that folder to start another"
+            )
+    cache = BaselineCache(exp_dir.parent / "baselines")
+    for ref in plan["baselines"].values():  # today's code: the key holds its fingerprint
+        ref["key"] = baseline_key(TrialConfig.from_dict(plan["runs"][ref["run"]]))
+    cached = {
+        b["run"]: hit
+        for b in plan["baselines"].values()
+        if (hit := cache.get(b["key"])) is not None
+    }
+    names = [n for n in plan["runs"] if n not in cached]
+    say(
+        f"confirm: {confirm.describe(plan)}; "
+        f"{len(plan['baselines'])} paired baseline(s), {len(cached)} cached"
+    )
+    threads = max(1, int(spec.resources.cpus_per_trial))
+    if names:
+        trainable = tune.with_resources(
+            tune.with_parameters(
+                confirm_trial,
+                runs=plan["runs"],
+                report_every=spec.report_every,
+                threads=threads,
+                checkpoint_every=spec.checkpoint_every,
+            ),
+            {"cpu": spec.resources.cpus_per_trial},
+        )
+        if (folder / "tuner.pkl").exists():
+            tuner = tune.Tuner.restore(
+                str(folder), trainable, resume_unfinished=True, resume_errored=True
+            )
+        else:
+            tuner = tune.Tuner(
+                trainable,
+                param_space={"run": tune.grid_search(names)},
+                tune_config=tune.TuneConfig(max_concurrent_trials=spec.search.max_concurrent),
+                run_config=tune.RunConfig(
+                    name=folder.name,
+                    storage_path=str(exp_dir),
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                    failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                    verbose=1,
+                ),
+            )
+        tuner.fit()
+    results = {**confirm.run_results(exp_dir), **cached}
+    missing = [n for n in plan["runs"] if n not in results]
+    if missing:
+        raise SweepInterrupted(
+            f"confirmation stopped before {', '.join(missing)} finished: "
+            f"`aesweep confirm {exp_dir}` continues it"
+        )
+    for ref in plan["baselines"].values():
+        if ref["run"] not in cached:
+            cache.put(ref["key"], results[ref["run"]])
+    write_json_atomic(
+        exp_dir / confirm.CONFIRM_FILE, confirm.summarize_confirmation(spec, plan, results)
+    )
+    return write_outputs(exp_dir)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,30 +19,32 @@ from ray import tune
 
 from aesweep.config import TrialConfig
 from aesweep.dqn import DivergenceError, Progress
+from aesweep.fingerprint import result_key
 from aesweep.jsonio import json_safe
-from aesweep.metrics import iqm, moving_average, seed_metrics
+from aesweep.metrics import censoring, iqm, moving_average, seed_metrics
 from aesweep.pipeline import compare, run_arm
+from aesweep.results import BASELINE_PARAM, BaselineCache
 
 RESULT_FILE = "result.json"
 DIVERGED_FILE = "diverged.txt"
 STATE_FILE = "state.pt"
+KEY_FILE = "result_key.json"  # written when a trial finishes: its result's identity
 
 
 def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> dict[str, Any]:
     """Metrics over the first ``episodes`` episodes of every agent, for schedulers.
 
-    ``episodes_to_threshold`` is censored at the *full* budget (and steps at the most a
-    full budget could take), so a trial stopped now never looks better to the searcher
-    than it would at the end of its budget.
+    Censored at the *full* budget (N + 1 episodes, C + 1 steps), exactly as the final
+    metrics are, so a trial stopped now never looks better to the searcher than it would
+    at the end of its budget.
     """
     m = config.metrics
-    budget = config.budget.episodes
-    max_steps = config.budget.max_env_steps or budget * _max_episode_steps(config)
+    censor = censoring(config)
     per_seed = []
     moving = []
-    for returns in progress.returns:
+    for returns, steps in zip(progress.returns, progress.episode_steps, strict=True):
         head = returns[:episodes]
-        per_seed.append(seed_metrics(head, [1] * len(head), [], m.threshold, m.window, budget))
+        per_seed.append(seed_metrics(head, steps[:episodes], [], m.threshold, m.window, censor))
         avg = moving_average(head, min(m.window, len(head)))
         moving.append(float(avg[-1]))
     e2t = [s.episodes_to_threshold for s in per_seed]
@@ -49,20 +52,14 @@ def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> d
         "episodes": episodes,
         "env_steps": progress.env_steps,
         "moving_avg": float(np.mean(moving)),
-        "auc": float(np.mean([s.auc for s in per_seed])),
+        "auc": iqm([s.auc for s in per_seed]),  # IQM, as in the final report
         "episodes_to_threshold": iqm(e2t),
         "per_seed_episodes_to_threshold": e2t,
-        "steps_to_threshold": float(max_steps),  # unknown until the end: the worst case
+        "per_seed_auc": [s.auc for s in per_seed],
+        "steps_to_threshold": iqm([s.steps_to_threshold for s in per_seed]),
         "reached": float(np.mean([s.reached for s in per_seed])),
         "finished_budget": False,
     }
-
-
-def _max_episode_steps(config: TrialConfig) -> int:
-    import gymnasium as gym
-
-    spec = gym.spec(config.scenario.env_id)
-    return spec.max_episode_steps or 1000
 
 
 def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> dict[str, Any]:
@@ -76,18 +73,21 @@ def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> di
     for name, stats in result["aggregate"].items():
         out[name] = stats["iqm"]
         out[f"{name}_mean"] = stats["mean"]
+    out["reached"] = out["reached_mean"]  # the fraction of seeds, as while running
     returns = result["per_seed"]["returns"]
     window = config["metrics"]["window"]
     out["moving_avg"] = float(
         np.mean([moving_average(r, min(window, len(r)))[-1] for r in returns])
     )
     out["per_seed_episodes_to_threshold"] = result["per_seed"]["episodes_to_threshold"]
+    out["per_seed_auc"] = result["per_seed"]["auc"]
     out["ae_wall_s"] = result["timing"]["ae_wall_s"]
     out["trial_wall_s"] = result["timing"]["wall_s"]
     out["agent_steps_per_s"] = result["timing"]["agent_steps_per_s"]
     if baseline is not None:
         gain = compare(result, baseline, config["seed"])
-        out["gain"] = gain["aggregate"]["iqm"]
+        out["gain"] = gain["aggregate"]["gain"]["geometric_mean"]
+        out["auc_delta"] = gain["aggregate"]["auc_delta"]["iqm"]
         out["probability_of_improvement"] = gain["probability_of_improvement"][
             "episodes_to_threshold"
         ]
@@ -101,16 +101,78 @@ def train_trial(
     baseline: dict[str, Any] | None = None,
     threads: int = 1,
     checkpoint_every: int | None = None,
+    baseline_cache: str | None = None,
+    baseline_key: str | None = None,
 ) -> None:
     """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune.
 
     Every ``checkpoint_every`` episodes the whole training state goes to Tune as a
     checkpoint; a restarted trial (its worker died) continues from the latest one.
+    ``params`` = ``{BASELINE_PARAM: True}`` runs the scenario's paired baseline instead,
+    whose result goes to the baseline cache (``baseline_cache``/``baseline_key``.json);
+    a trial that finishes after it reads it from there for its gain.
     """
+    cache = BaselineCache(Path(baseline_cache)) if baseline_cache and baseline_key else None
+    if params.get(BASELINE_PARAM):
+        config = TrialConfig.from_dict({**base_trial, "arm": "baseline"})
+        result = run_reported(
+            config, report_every, None, threads, checkpoint_every, scheduled=False
+        )
+        if cache is not None and baseline_key is not None and result is not None:
+            cache.put(baseline_key, json_safe(result))
+        return
+    config = TrialConfig.from_dict(base_trial).with_overrides(_flatten(params))
+
+    def current_baseline() -> dict[str, Any] | None:
+        if baseline is not None or cache is None or baseline_key is None:
+            return baseline
+        return cache.get(baseline_key)
+
+    run_reported(config, report_every, current_baseline, threads, checkpoint_every)
+
+
+def confirm_trial(
+    params: dict[str, Any],
+    runs: dict[str, dict[str, Any]],
+    report_every: int,
+    threads: int = 1,
+    checkpoint_every: int | None = None,
+) -> None:
+    """One run of a confirmation (``params["run"]`` names it in ``runs``): a top config
+    or a paired baseline on fresh seeds, reported and checkpointed like a sweep trial."""
+    config = TrialConfig.from_dict(runs[params["run"]])
+    run_reported(config, report_every, None, threads, checkpoint_every)
+
+
+def run_reported(
+    config: TrialConfig,
+    report_every: int,
+    baseline: Callable[[], dict[str, Any] | None] | None,
+    threads: int,
+    checkpoint_every: int | None,
+    scheduled: bool = True,
+) -> dict[str, Any] | None:
+    """Train ``config`` inside a Tune trial: running reports, checkpoints, the final result.
+
+    ``baseline()`` gives the paired baseline's result when it is known (read at the end).
+    Returns the result. ``scheduled=False`` (the paired baseline) reports its episodes
+    as ``baseline_episodes``: schedulers ignore results without their time attribute,
+    so ASHA never stops the baseline.
+    """
+
+    def report(metrics: dict[str, Any], checkpoint: Any = None) -> None:
+        if not scheduled:
+            metrics = {
+                ("baseline_episodes" if k == "episodes" else k): v for k, v in metrics.items()
+            }
+        tune.report(metrics, checkpoint=checkpoint)
+
     torch.set_num_threads(threads)
-    flat = _flatten(params)
-    config = TrialConfig.from_dict(base_trial).with_overrides(flat)
     budget = config.budget.episodes
+
+    def known_baseline() -> dict[str, Any] | None:
+        return baseline() if baseline is not None else None
+
     context = ray.get_runtime_context()
     identity = {"node_id": context.get_node_id(), "pid": os.getpid()}
     next_report = report_every
@@ -121,7 +183,7 @@ def train_trial(
         if done >= next_report and done < budget:
             next_report = done - done % report_every + report_every
             if not (checkpoint_every and done % checkpoint_every == 0):  # that one reports
-                tune.report({**running_metrics(p, config, done), **identity})
+                report({**running_metrics(p, config, done), **identity})
 
     trial_files = _TrialStorage()
     # A diverged trial fails for good: Tune's retries are for crashed workers, and a
@@ -133,8 +195,19 @@ def train_trial(
     # experiment state: report its final result again rather than run it twice.
     finished = trial_files.final_result()
     if finished is not None:
-        tune.report({**final_metrics(finished, baseline), **trial_files.identity()})
-        return
+        report({**final_metrics(finished, known_baseline()), **trial_files.identity()})
+        return finished
+    # Runs are deterministic: a suggestion the searcher repeats costs nothing.
+    key = result_key(config.to_dict())
+    duplicate = trial_files.finished_sibling(key)
+    if duplicate is not None:
+        original, result = duplicate
+        _report_final(
+            report,
+            result,
+            {**final_metrics(result, known_baseline()), **identity, "duplicate_of": original},
+        )
+        return result
 
     resume = None
     checkpoint = tune.get_checkpoint()
@@ -150,18 +223,28 @@ def train_trial(
         with tempfile.TemporaryDirectory() as tmp:
             torch.save(state, os.path.join(tmp, STATE_FILE))
             metrics = {**running_metrics(p, config, done), **identity}
-            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+            report(metrics, tune.Checkpoint.from_directory(tmp))
 
     try:
         result = run_arm(config, progress, checkpoint_every, save, resume)
     except DivergenceError as err:
         trial_files.write(DIVERGED_FILE, str(err))
         raise
-    metrics = {**final_metrics(result, baseline), **identity}
+    trial_files.write(
+        KEY_FILE, json.dumps({"key": key, "trial_id": tune.get_context().get_trial_id()})
+    )
+    _report_final(report, result, {**final_metrics(result, known_baseline()), **identity})
+    return result
+
+
+def _report_final(
+    report: Callable[..., None], result: dict[str, Any], metrics: dict[str, Any]
+) -> None:
+    """The last report: the metrics, and the full result in the final checkpoint."""
     with tempfile.TemporaryDirectory() as tmp:
         with open(os.path.join(tmp, RESULT_FILE), "w") as f:
             json.dump(json_safe(result), f)
-        tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+        report(metrics, tune.Checkpoint.from_directory(tmp))
 
 
 class _TrialStorage:
@@ -199,6 +282,29 @@ class _TrialStorage:
         text = self.read(names[-1]) if names else None
         return json.loads(text) if text else None
 
+    def finished_sibling(self, key: str) -> tuple[str, dict[str, Any]] | None:
+        """(trial id, final result) of a finished trial of this experiment with ``key``."""
+        import pyarrow.fs
+
+        parent = self.root.rsplit("/", 1)[0]
+        for info in self.fs.get_file_info(pyarrow.fs.FileSelector(parent, allow_not_found=True)):
+            if info.type != pyarrow.fs.FileType.Directory or info.path == self.root:
+                continue
+            sibling = _TrialStorage.at(self.fs, info.path)
+            text = sibling.read(KEY_FILE)
+            if not text:
+                continue
+            mark = json.loads(text)
+            if mark.get("key") == key and (result := sibling.final_result()) is not None:
+                return str(mark.get("trial_id")), result
+        return None
+
+    @staticmethod
+    def at(fs: Any, root: str) -> _TrialStorage:
+        storage = object.__new__(_TrialStorage)
+        storage.fs, storage.root = fs, root
+        return storage
+
     def identity(self) -> dict[str, Any]:
         """node_id and pid of the worker that reported last (from Tune's result.json)."""
         text = self.read("result.json") or ""
@@ -221,13 +327,3 @@ def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[path] = value
     return out
-
-
-@ray.remote
-def baseline_task(trial: dict[str, Any], threads: int = 1) -> dict[str, Any]:
-    """The paired baseline of a scenario, as Ray work beside the trials."""
-    torch.set_num_threads(threads)
-    config = TrialConfig.from_dict({**trial, "arm": "baseline"})
-    result = run_arm(config)
-    result["node_id"] = ray.get_runtime_context().get_node_id()
-    return json_safe(result)

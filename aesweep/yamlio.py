@@ -1,4 +1,8 @@
-"""Safe YAML reading: one clear error per bad file, no code execution, no alias bombs."""
+"""Safe YAML reading: one clear error per bad file.
+
+No code execution, no alias bombs, no nesting deep enough to exhaust the stack, no
+duplicate keys (PyYAML would silently keep the last one).
+"""
 
 from __future__ import annotations
 
@@ -13,25 +17,87 @@ MAX_FILE_BYTES = 1_000_000
 # The size of the document with every alias expanded. Aliases share nodes, so a
 # "billion laughs" file is small on disk but explodes when walked; refuse it early.
 MAX_EXPANDED_NODES = 100_000
+# Collections inside collections. A config is 4 deep at most; PyYAML's composer recurses
+# once per level, so the depth is checked on the (iterative) event stream first, and
+# again with aliases expanded (they can stack shallow collections into a deep one).
+MAX_DEPTH = 50
+_MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
-def _expanded_size(root: yaml.Node) -> int:
-    memo: dict[int, int] = {}
+def _too_deep_line(text: str) -> int | None:
+    """The line (1-based) where nesting passes MAX_DEPTH, or None. Stops there."""
+    depth = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_DEPTH:
+                mark = event.start_mark
+                return mark.line + 1 if mark is not None else 0
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+    return None
 
-    def size(node: yaml.Node) -> int:
-        key = id(node)
-        if key in memo:
-            return memo[key]
-        memo[key] = 1  # guards against recursive aliases
-        total = 1
+
+def _duplicate_key(root: yaml.Node) -> tuple[str, int, int] | None:
+    """The first key given twice in one mapping: (dotted path, line, first line)."""
+    # PyYAML composes an alias as the same node object: walk each node once.
+    seen: set[int] = set()
+    todo: list[tuple[yaml.Node, str]] = [(root, "")]
+    while todo:
+        node, where = todo.pop()
+        if id(node) in seen:  # an alias: walked already
+            continue
+        seen.add(id(node))
         if isinstance(node, yaml.SequenceNode):
-            total += sum(size(child) for child in node.value)
+            todo.extend((child, f"{where}[{i}]") for i, child in enumerate(node.value))
         elif isinstance(node, yaml.MappingNode):
-            total += sum(size(k) + size(v) for k, v in node.value)
-        memo[key] = min(total, MAX_EXPANDED_NODES + 1)
-        return memo[key]
+            first: dict[tuple[str, str], int] = {}
+            for key, value in node.value:
+                if not isinstance(key, yaml.ScalarNode) or key.tag == _MERGE_TAG:
+                    todo.append((value, where))
+                    continue
+                dotted = f"{where}.{key.value}" if where else str(key.value)
+                line = int(key.start_mark.line) + 1
+                if (key.tag, key.value) in first:
+                    return dotted, line, first[(key.tag, key.value)]
+                first[(key.tag, key.value)] = line
+                todo.append((value, dotted))
+    return None
 
-    return size(root)
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    if isinstance(node, yaml.MappingNode):
+        return [part for pair in node.value for part in pair]
+    return []
+
+
+def _expanded_shape(root: yaml.Node) -> tuple[int, int]:
+    """(nodes, nesting depth) of the document with every alias expanded; depth -1: a
+    recursive alias. Iterative, as the nesting may be deep; sizes are capped at the limit.
+    """
+    size: dict[int, int] = {}
+    depth: dict[int, int] = {}
+    open_nodes: set[int] = set()  # on the path from the root to the node being walked
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, children_done = stack.pop()
+        key, children = id(node), _children(node)
+        if children_done:
+            open_nodes.discard(key)
+            size[key] = min(1 + sum(size[id(c)] for c in children), MAX_EXPANDED_NODES + 1)
+            own = 0 if isinstance(node, yaml.ScalarNode) else 1
+            depth[key] = own + max((depth[id(c)] for c in children), default=0)
+            continue
+        if key in size:
+            continue
+        if any(id(c) in open_nodes or c is node for c in children):
+            return 0, -1
+        open_nodes.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in size)
+    return size[id(root)], depth[id(root)]
 
 
 def load_yaml_mapping(path: str | Path, error: Callable[[str, str], Exception]) -> dict[str, Any]:
@@ -52,9 +118,25 @@ def load_yaml_mapping(path: str | Path, error: Callable[[str, str], Exception]) 
     if not text.strip():
         raise error("", f"{path}: the file is empty")
     try:
+        deep = _too_deep_line(text)
+        if deep is not None:
+            raise error("", f"{path}: nested deeper than {MAX_DEPTH} levels at line {deep}")
         root = yaml.compose(text, Loader=yaml.SafeLoader)
-        if root is not None and _expanded_size(root) > MAX_EXPANDED_NODES:
+        nodes, depth = _expanded_shape(root) if root is not None else (0, 0)
+        if nodes > MAX_EXPANDED_NODES:
             raise error("", f"{path}: too many YAML nodes once aliases are expanded")
+        if depth < 0:
+            raise error("", f"{path}: a YAML alias refers to a collection that contains it")
+        if depth > MAX_DEPTH:
+            raise error(
+                "", f"{path}: nested deeper than {MAX_DEPTH} levels once aliases are expanded"
+            )
+        duplicate = _duplicate_key(root) if root is not None else None
+        if duplicate is not None:
+            dotted, again, first = duplicate
+            raise error(
+                "", f"{path}: duplicate key {dotted!r} at line {again} (first at line {first})"
+            )
         data = yaml.safe_load(text)
     except yaml.constructor.ConstructorError as exc:
         tag = getattr(exc.problem_mark, "line", None)

@@ -1,7 +1,12 @@
-# The paper's future work, done: which autoencoder settings make the augmented DQN reach
-# the threshold soonest? TPE over the latent size, the contractive λ and the denoising
-# σ; ASHA stops trials whose mean return so far trails the others. σ_env stays fixed.
-# 30 trials of 4 seeds x 600 episodes, two at a time: about 1.5 hours here.
+# The question aesweep exists for: with which autoencoder settings, if any, does the
+# latent make DQN learn faster under σ_env = 0.01? TPE over the latent size, the
+# contractive λ, the denoising σ and the states the autoencoder learns from
+# (ae.bounds); ASHA stops trials whose AUC so far trails the others. The objective is
+# AUC (mean return over the budget), which never saturates: under σ_env 0.01 most seeds
+# never reach the threshold, so episodes to threshold would be a flat objective.
+# The top 3 are then confirmed on 8 fresh seeds x 1000 episodes against a baseline on
+# those seeds: the confirmed figures are the ones to quote.
+# Not run yet: its wall time on 2 cores is still to be measured.
 name: optuna
 seed: 0
 seeds: 4
@@ -11,9 +16,11 @@ space:
   ae.latent_dim: {type: int, low: 1, high: 16}
   ae.contractive_lambda: {type: float, low: 1.0e-6, high: 1.0e-1, log: true}
   ae.noise_std: {type: float, low: 1.0e-3, high: 0.3, log: true}
+  ae.bounds: {type: choice, values: [env, paper, rollouts]}
 search: {sampler: tpe, num_samples: 30, max_concurrent: 2, seed: 0}
-objective: {metric: episodes_to_threshold, mode: min}
+objective: {metric: auc, mode: max}
 scheduler: {type: asha, metric: auc, mode: max, grace_period: 150, max_t: 600,
             reduction_factor: 2}
+confirm: {top: 3, seeds: 8, episodes: 1000}
 baseline: true
 report_every: 25

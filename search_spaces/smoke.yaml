@@ -1,5 +1,6 @@
 # Smoke sweep: does the whole machine work? Random search over the latent size and λ,
-# 2 seeds x 40 episodes per trial, 4 trials two at a time, with the paired baseline.
+# 2 seeds x 40 episodes per trial, 4 trials two at a time, with the paired baseline, then
+# the top 2 confirmed on 2 fresh seeds against a baseline on those seeds.
 # Far too short for results. About 2 minutes on 2 cores; `make run` runs it.
 name: smoke
 seeds: 2
@@ -11,6 +12,7 @@ space:
   ae.latent_dim: {type: int, low: 2, high: 12}
   ae.contractive_lambda: {type: float, low: 1.0e-6, high: 1.0e-2, log: true}
 search: {sampler: random, num_samples: 4, max_concurrent: 2, seed: 0}
-objective: {metric: episodes_to_threshold, mode: min}
+objective: {metric: auc, mode: max}
+confirm: {top: 2, seeds: 2}
 baseline: true
 report_every: 10

@@ -1,8 +1,32 @@
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
 import torch
 
 from tests import fake_envs
 
 fake_envs.register()
 torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Every test, and every process it starts, sees an empty HOME and no Ray auth settings.
+
+    So no test reads or writes the user's ``~/.ray``, and a token left there by an earlier
+    run cannot hide a missing step: a fresh machine is the test.
+    """
+    saved = dict(os.environ)
+    home = tmp_path_factory.mktemp("home")
+    os.environ["HOME"] = str(home)
+    for key in [k for k in os.environ if k.startswith("RAY_AUTH")]:
+        del os.environ[key]
+    try:
+        yield home
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)

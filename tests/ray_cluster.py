@@ -4,12 +4,26 @@ from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import shutil
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+# The smallest real sweep: one trial of one seed, 3 episodes (format with name=...).
+TINY_FIXED = """\
+name: {name}
+seeds: 1
+ae: {{max_steps: 50, dataset_size: 500, validation_size: 100}}
+budget: {{episodes: 3}}
+metrics: {{window: 2, eval_episodes: 1}}
+space:
+  ae.latent_dim: {{type: grid, values: [3]}}
+baseline: false
+report_every: 1
+"""
 
 
 def free_port() -> int:
@@ -24,18 +38,52 @@ def ray_bin() -> str:
     return found
 
 
+def _without_ray_auth(env: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in env.items() if not k.startswith("RAY_AUTH")}
+
+
 class LocalCluster:
-    """A head node (with dashboard) and optional worker nodes on this machine."""
+    """A head node (with dashboard) and optional worker nodes on this machine.
+
+    With ``auth="token"`` (the default) the cluster makes its own token and starts every
+    node in token mode with it; nothing reads or writes a ``~/.ray``: the nodes and the
+    clients each get a fresh, empty HOME. ``client_env`` is the environment of a client
+    that has the token (as ``RAY_AUTH_TOKEN``) but sets no auth mode: choosing the mode
+    is aesweep's job. ``auth="disabled"`` starts a cluster without authentication.
+    """
 
     def __init__(
-        self, temp_dir: Path, num_cpus: int = 2, env: dict[str, str] | None = None
+        self,
+        temp_dir: Path,
+        num_cpus: int = 2,
+        env: dict[str, str] | None = None,
+        auth: str = "token",
     ) -> None:
         self.port = free_port()
         self.dashboard_port = free_port()
         self.address = f"127.0.0.1:{self.port}"
         self.temp_dir = temp_dir
-        self.env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **(env or {})}
+        self.homes = temp_dir.parent / f"{temp_dir.name}-homes"
+        for home in ("node", "client", "stranger"):
+            (self.homes / home).mkdir(parents=True, exist_ok=True)
         self.workers: list[int] = []
+        self.token = secrets.token_hex(16) if auth == "token" else None
+        base = {
+            **_without_ray_auth(dict(os.environ)),
+            "RAY_USAGE_STATS_ENABLED": "0",
+            **(env or {}),
+        }
+        mode = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": self.token} if self.token else {}
+        self.env = {
+            **base,
+            "HOME": str(self.homes / "node"),
+            **(mode or {"RAY_AUTH_MODE": "disabled"}),
+        }
+        self.client_env = {**base, "HOME": str(self.homes / "client")}
+        if self.token:
+            self.client_env["RAY_AUTH_TOKEN"] = self.token
+        # A client with nothing: no token, no mode, an empty HOME.
+        self.stranger_env = {**base, "HOME": str(self.homes / "stranger")}
         subprocess.run(
             [
                 ray_bin(),
@@ -70,7 +118,7 @@ class LocalCluster:
             ],
             check=True,
             capture_output=True,
-            env={**self.env, "RAY_AUTH_MODE": "token"},
+            env=self.env,
             timeout=120,
         )
         self.workers.append(port)
@@ -150,6 +198,7 @@ class LocalCluster:
             while self.processes() and time.time() < deadline:
                 time.sleep(0.2)
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+        shutil.rmtree(self.homes, ignore_errors=True)
 
 
 def _with_descendants(roots: set[int], parents: dict[int, int]) -> set[int]:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+REPO = Path(__file__).resolve().parents[1]
+
 TINY = """\
 seeds: 2
 ae: {latent_dim: 2, max_steps: 100, dataset_size: 500, validation_size: 100}
@@ -77,6 +79,7 @@ def test_validate_prints_the_resolved_config(tmp_path: Path) -> None:
 def test_diverging_trial_exits_1_with_a_short_reason(tmp_path: Path) -> None:
     (tmp_path / "t.yaml").write_text(
         "seeds: 2\narm: baseline\ndqn: {lr: 1.0e+30, batch_size: 8}\nbudget: {episodes: 5}\n"
+        "metrics: {window: 5}\n"
     )
     proc = aesweep("trial", "t.yaml", "--out", "out", cwd=tmp_path)
     assert proc.returncode == 1
@@ -92,3 +95,42 @@ def test_output_path_that_cannot_be_a_folder(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "is not a directory" in proc.stderr
     run = aesweep("run", "t.yaml", "--storage-path", "afile/res", cwd=tmp_path)
     assert run.returncode == 2
+
+
+def test_trial_given_the_smoke_sweep_points_to_run(tmp_path: Path) -> None:
+    smoke = REPO / "search_spaces" / "smoke.yaml"
+    proc = aesweep("trial", str(smoke), "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"aesweep: error: {smoke}: a sweep spec (it has 'space'), not a trial config: "
+        f"`aesweep run {smoke}` runs it"
+    ]
+    assert not (tmp_path / "out").exists()
+
+
+def test_deep_nesting_exits_2_not_with_a_recursion_error(tmp_path: Path) -> None:
+    (tmp_path / "deep.yaml").write_text("seeds: " + "[" * 100_000 + "]" * 100_000 + "\n")
+    for command in (["trial", "deep.yaml", "--out", "out"], ["validate", "deep.yaml"]):
+        proc = aesweep(*command, cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.strip().splitlines() == [
+            "aesweep: error: deep.yaml: nested deeper than 50 levels at line 1"
+        ]
+
+
+def test_missing_sweep_folder_is_named(tmp_path: Path) -> None:
+    proc = aesweep("status", "res/nothing", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert (
+        proc.stderr.strip()
+        == "aesweep: error: res/nothing: no such folder; give DIR/NAME of a sweep"
+    )
+
+
+def test_override_that_breaks_another_rule_names_the_flag(tmp_path: Path) -> None:
+    (tmp_path / "t.yaml").write_text(TINY)
+    proc = aesweep("trial", "t.yaml", "--out", "out", "--episodes", "1", cwd=tmp_path)
+    assert proc.returncode == 2 and not (tmp_path / "out").exists()
+    assert "with --episodes 1: metrics.window: must be <= budget.episodes (1), got 2" in proc.stderr
+    proc = aesweep("trial", "t.yaml", "--out", "out", "--seeds", "65", cwd=tmp_path)
+    assert proc.returncode == 2 and "--seeds: must be <= 64, got 65" in proc.stderr

@@ -52,7 +52,9 @@ def run_sweep(cluster: LocalCluster, tmp_path: Path, name: str, episodes: int) -
         "--address",
         cluster.address,
     ]
-    return subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
 
 
 def test_trials_spread_over_both_nodes(two_nodes: tuple[LocalCluster, int], tmp_path: Path) -> None:

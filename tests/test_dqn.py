@@ -48,17 +48,19 @@ def test_dqn_learns_a_tiny_task() -> None:
 def test_bootstraps_through_truncation_not_termination(env_id: str, expected: float) -> None:
     config = TrialConfig.from_dict(
         {
-            "seeds": 2,
+            "seeds": 4,
             "arm": "baseline",
             "scenario": {"env_id": env_id, "obs_noise_std": 0.0},
             "dqn": {"gamma": 0.5, "lr": 3e-3, "tau": 0.05, "batch_size": 32, "learn_every": 1},
             "budget": {"episodes": 300},
-            "metrics": {"eval_episodes": 0},
+            "metrics": {"eval_episodes": 0, "window": 10},
         }
     )
     run = train_dqn(config)
-    q = StackedMLP.forward(run.q_layers, torch.zeros(2, 1, 2))
-    torch.testing.assert_close(q, torch.full_like(q, expected), atol=0.06, rtol=0)
+    q = StackedMLP.forward(run.q_layers, torch.zeros(4, 1, 2))
+    # Each agent's estimate is noisy (about ±0.12 on Cliff); the wrong targets are 0.33 away.
+    torch.testing.assert_close(q, torch.full_like(q, expected), atol=0.2, rtol=0)
+    assert abs(float(q.mean()) - expected) < 0.06
 
 
 def test_same_seed_same_result_different_seed_different_result() -> None:
@@ -75,9 +77,10 @@ def test_same_seed_same_result_different_seed_different_result() -> None:
 def test_agent_results_do_not_depend_on_batch_size() -> None:
     config = corridor_config(**{"budget.episodes": 20, "seeds": 3, "dqn.learn_every": 2})
     batched = train_dqn(config)
-    alone = train_dqn(config.with_overrides({"seed": 2, "seeds": 1}))
-    assert alone.returns[0] == batched.returns[2]
-    assert alone.episode_steps[0] == batched.episode_steps[2]
+    for fewer in (1, 2):
+        alone = train_dqn(config.with_overrides({"seeds": fewer}))
+        assert alone.returns == batched.returns[:fewer]
+        assert alone.episode_steps == batched.episode_steps[:fewer]
 
 
 def test_env_step_cap_drops_the_unfinished_episode() -> None:
@@ -105,8 +108,31 @@ def test_resume_from_a_checkpoint_continues_the_episode_log(tmp_path) -> None:  
         assert len(resumed.returns[k]) == 40  # no gap, no duplicate
         assert resumed.returns[k][:done] == full.returns[k][:done]
         assert len(resumed.episode_steps[k]) == len(resumed.losses[k]) == 40
-    np.testing.assert_allclose(
-        [np.mean(r[-10:]) for r in resumed.returns],
-        [np.mean(r[-10:]) for r in full.returns],
-        atol=0.2,
+    # Every env step counts: the unfinished episode dropped on resume is in the replay.
+    for k in range(2):
+        assert resumed.env_steps[k] == sum(resumed.episode_steps[k]) + state["partial_steps"][k]
+    assert full.env_steps == [sum(x) for x in full.episode_steps]
+    # The resume is on record: when, at which episode and step.
+    (record,) = resumed.resumes
+    assert record["episodes"] == [len(r) for r in state["returns"]]
+    assert record["step"] == state["step"] and record["dropped_steps"] == state["partial_steps"]
+    assert record["at"].endswith("Z") and full.resumes == []
+
+
+def test_checkpoint_is_taken_after_its_steps_learning_update() -> None:
+    """A resume loses no update: the state holds the update of the step it was taken at."""
+    config = corridor_config(
+        **{
+            "budget.episodes": 12,
+            "seeds": 2,
+            "dqn.learn_every": 1,
+            "dqn.batch_size": 8,
+            "metrics.window": 5,
+        }
     )
+    states: list[dict] = []
+    train_dqn(config, checkpoint_every=4, on_checkpoint=lambda s, p: states.append(s))
+    for state in states:
+        # One update on every step from the one where the replay first held a batch.
+        expected = state["step"] - config.dqn.batch_size + 1
+        assert int(state["adam"]["step"]) == expected

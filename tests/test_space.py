@@ -9,7 +9,14 @@ from pathlib import Path
 import pytest
 
 from aesweep.config import ConfigError
-from aesweep.space import grid_points, load_sweep_spec
+from aesweep.metrics import DIRECTIONS, METRIC_NAMES
+from aesweep.space import (
+    OBJECTIVE_METRICS,
+    RUNNING_METRICS,
+    grid_points,
+    is_sweep_file,
+    load_sweep_spec,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -33,9 +40,22 @@ def test_defaults_and_name(tmp_path: Path) -> None:
         write(tmp_path, "space: {ae.latent_dim: {type: int, low: 1, high: 16}}\n")
     )
     assert spec.name == "space"  # from the file name
-    assert spec.objectives[0].metric == "episodes_to_threshold"
-    assert spec.objectives[0].mode == "min"
+    # AUC by default: it never saturates, where episodes to threshold is mostly censored.
+    assert spec.objectives[0].metric == "auc"
+    assert spec.objectives[0].mode == "max"
     assert spec.baseline and spec.scenarios == (0.01,)
+    assert spec.confirm is None
+
+
+def test_confirm_settings(tmp_path: Path) -> None:
+    text = "space: {ae.latent_dim: {type: int, low: 1, high: 16}}\nconfirm: {top: 2}\n"
+    spec = load_sweep_spec(write(tmp_path, text))
+    assert spec.confirm is not None
+    assert (spec.confirm.top, spec.confirm.seeds, spec.confirm.episodes) == (2, 8, None)
+    with pytest.raises(ConfigError, match=r"confirm\.seeds: must be <= 64"):
+        load_sweep_spec(write(tmp_path, text.replace("top: 2", "seeds: 65")))
+    with pytest.raises(ConfigError, match=r"confirm\.tpo: unknown key"):
+        load_sweep_spec(write(tmp_path, text.replace("top: 2", "tpo: 2")))
 
 
 def test_grid_space(tmp_path: Path) -> None:
@@ -127,3 +147,96 @@ def test_validate_command(tmp_path: Path) -> None:
     assert "scenario.obs_noise_std" in bad.stderr and "Traceback" not in bad.stderr
     run = cli("run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert run.returncode == 2 and not (tmp_path / "res").exists()  # nothing started or written
+
+
+RANGE = "space: {ae.latent_dim: {type: int, low: 1, high: 4}}\n"
+
+
+@pytest.mark.parametrize(
+    ("scheduler", "mode"),
+    [
+        ("{type: asha, metric: episodes_to_threshold}", "min"),
+        ("{type: asha, metric: auc}", "max"),
+        ("{type: asha, metric: moving_avg, mode: max}", "max"),
+        ("{type: asha}", "max"),
+        ("{type: none, metric: episodes_to_threshold}", "min"),
+    ],
+)
+def test_scheduler_mode_follows_its_metric(tmp_path: Path, scheduler: str, mode: str) -> None:
+    spec = load_sweep_spec(write(tmp_path, f"scheduler: {scheduler}\n{RANGE}"))
+    assert spec.scheduler.mode == mode
+    assert spec.to_dict()["scheduler"]["mode"] == mode
+
+
+def test_objective_mode_follows_its_metric(tmp_path: Path) -> None:
+    text = "objective: [steps_to_threshold, {metric: eval_return}, {metric: auc, mode: max}]\n"
+    spec = load_sweep_spec(write(tmp_path, text + "baseline: true\n" + RANGE))
+    assert [(o.metric, o.mode) for o in spec.objectives] == [
+        ("steps_to_threshold", "min"),
+        ("eval_return", "max"),
+        ("auc", "max"),
+    ]
+
+
+def test_one_table_of_directions() -> None:
+    assert set(METRIC_NAMES) <= set(DIRECTIONS)
+    assert all(DIRECTIONS[m] == way for m, way in {**OBJECTIVE_METRICS, **RUNNING_METRICS}.items())
+    assert {m for m, way in DIRECTIONS.items() if way == "min"} == {
+        "episodes_to_threshold",
+        "steps_to_threshold",
+    }
+
+
+def test_asha_with_room_to_stop_early(tmp_path: Path) -> None:
+    text = (
+        "budget: {episodes: 30}\nmetrics: {window: 10}\nscheduler: {type: asha, grace_period: 7}\n"
+    )
+    spec = load_sweep_spec(write(tmp_path, text + RANGE))
+    assert spec.scheduler.grace_period == 7 and spec.scheduler.mode == "max"
+
+
+@pytest.mark.parametrize(
+    "space",
+    [
+        "{ae.noise_std: {type: int, low: 0, high: 1}}",  # an int range on a float field
+        "{ae.latent_dim: {type: int, low: 2.0, high: 8.0}}",  # integral floats
+        "{ae.latent_dim: {type: int, low: 1, high: 1024}}",  # up to the bound
+        "{ae.latent_dim: {type: choice, values: [2, 4.0]}}",
+        "{ae.hidden_dim: {type: int, low: 64, high: 512},"
+        " ae.validation_size: {type: int, low: 1000, high: 10000}}",  # the corner fits
+        "{ae.bounds: {type: choice, values: [env, paper]}}",
+    ],
+)
+def test_search_parameters_that_suit_their_fields(tmp_path: Path, space: str) -> None:
+    spec = load_sweep_spec(write(tmp_path, f"space: {space}\n"))
+    assert spec.space
+
+
+def test_range_on_an_optional_integer(tmp_path: Path) -> None:
+    text = "baseline: false\nspace: {budget.max_env_steps: {type: int, low: 1000, high: 5000}}\n"
+    assert load_sweep_spec(write(tmp_path, text)).space[0].high == 5000
+    bad = text.replace("type: int", "type: float")
+    with pytest.raises(
+        ConfigError, match=r"space\.budget\.max_env_steps: a float range on an integer"
+    ):
+        load_sweep_spec(write(tmp_path, bad))
+
+
+def test_space_corner_names_the_searched_values(tmp_path: Path) -> None:
+    text = (
+        "seeds: 8\nbaseline: false\nspace:\n"
+        "  dqn.buffer_size: {type: choice, values: [100000, 3000000]}\n"
+        "  ae.latent_dim: {type: int, low: 2, high: 64}\n"
+    )
+    with pytest.raises(ConfigError) as info:
+        load_sweep_spec(write(tmp_path, text))
+    assert str(info.value).startswith(
+        "space: with every searched size at its largest "
+        "(dqn.buffer_size=3000000, ae.latent_dim=64) a trial would need about"
+    )
+    assert "most of it is the replay buffer" in str(info.value)
+
+
+def test_a_file_with_a_name_is_a_sweep_spec() -> None:
+    assert is_sweep_file({"name": "x", "seeds": 2})
+    assert not is_sweep_file({"seeds": 2, "ae": {}})

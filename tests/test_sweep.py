@@ -12,12 +12,14 @@ import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import optuna
 import pytest
 import yaml
 
-from tests.ray_cluster import LocalCluster
+from aesweep.config import TrialConfig
+from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
 
 TINY_SWEEP = """\
 name: {name}
@@ -51,16 +53,28 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
         c.stop()
 
 
-def aesweep(*args: str, cwd: Path, timeout: float = 400) -> subprocess.CompletedProcess[str]:
+def aesweep(
+    *args: str, cwd: Path, timeout: float = 400, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "aesweep.cli", *args]
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def on_cluster(
+    cluster: LocalCluster,
+    *args: str,
+    cwd: Path,
+    timeout: float = 400,
+    env: dict[str, str] | None = None,
+) -> subprocess.CompletedProcess[str]:
+    """``aesweep ARGS --address`` the cluster, by default as a client holding its token."""
+    env = cluster.client_env if env is None else env
+    return aesweep(*args, "--address", cluster.address, cwd=cwd, timeout=timeout, env=env)
 
 
 def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: Path) -> None:
     (tmp_path / "space.yaml").write_text(spec_text("smoke"))
-    proc = aesweep(
-        "run", "space.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     exp = tmp_path / "res" / "smoke"
     summary = json.loads((exp / "summary.json").read_text())
@@ -84,7 +98,7 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     assert yaml.safe_load((tmp_path / "exported.yaml").read_text()) == best
     top = aesweep("export", str(exp), "--top", "3", "--format", "json", cwd=tmp_path)
     assert len(json.loads(top.stdout)) == 3
-    rerun = aesweep("trial", "exported.yaml", "--out", "again", "--episodes", "3", cwd=tmp_path)
+    rerun = aesweep("trial", "exported.yaml", "--out", "again", "--episodes", "5", cwd=tmp_path)
     assert rerun.returncode == 0, rerun.stderr
     assert (
         json.loads((tmp_path / "again" / "result.json").read_text())["config"]["ae"] == best["ae"]
@@ -128,9 +142,7 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     status = aesweep("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "3 trials (3 terminated)" in status.stdout
     (tmp_path / "space2.yaml").write_text(spec_text("again", samples=1, concurrent=1))
-    second = aesweep(
-        "run", "space2.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    second = on_cluster(cluster, "run", "space2.yaml", "--storage-path", "res", cwd=tmp_path)
     assert second.returncode == 0, second.stderr[-3000:]
     summary2 = json.loads((tmp_path / "res" / "again" / "summary.json").read_text())
     assert summary2["baselines"][0]["cache_hit"] is True
@@ -138,6 +150,88 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     assert "(cached)" in second.stdout
     baseline_files = list((tmp_path / "res" / "baselines").glob("*.json"))
     assert len(baseline_files) == 1  # computed once
+
+    # optuna-dashboard opens the journal, as the README says, and lists the study.
+    port = free_port()
+    journal = str(exp / "optuna.journal")
+    dashboard_bin = str(Path(sys.executable).parent / "optuna-dashboard")
+    dashboard = subprocess.Popen(
+        [dashboard_bin, journal, "--host", "127.0.0.1", "--port", str(port), "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        studies = _get_json(f"http://127.0.0.1:{port}/api/studies", dashboard)
+    finally:
+        dashboard.terminate()
+        dashboard.wait(timeout=30)
+    (listed,) = [s for s in studies["study_summaries"] if s["study_name"] == "smoke.scenario-0"]
+    direction = {"min": "minimize", "max": "maximize"}[summary["objective"][0]["mode"]]
+    assert listed["directions"] == [direction]
+
+
+def _get_json(url: str, server: subprocess.Popen[bytes], timeout: float = 60) -> Any:
+    deadline = time.time() + timeout
+    while True:
+        assert server.poll() is None, server.stderr.read().decode() if server.stderr else ""
+        try:
+            return json.loads(urllib.request.urlopen(url, timeout=5).read())
+        except OSError:
+            if time.time() > deadline:
+                raise
+            time.sleep(0.3)
+
+
+def test_joining_without_the_token_says_what_is_missing(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    (tmp_path / "space.yaml").write_text(TINY_FIXED.format(name="stranger"))
+    proc = on_cluster(
+        cluster,
+        "run",
+        "space.yaml",
+        "--storage-path",
+        "res",
+        cwd=tmp_path,
+        env=cluster.stranger_env,
+    )
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr[-3000:]
+    assert "requires token authentication and no token was found" in lines[0]
+    assert "ray get-auth-token" in lines[0] and "RAY_AUTH_TOKEN" in lines[0]
+    assert "auth_token" in lines[0]
+
+
+def test_token_in_home_joins_and_a_wrong_token_is_refused(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text(str(cluster.token))
+    env = {**cluster.stranger_env, "HOME": str(home)}
+    (tmp_path / "space.yaml").write_text(TINY_FIXED.format(name="homed"))
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"the token is in {home / '.ray' / 'auth_token'}" in proc.stdout
+
+    wrong = {**cluster.stranger_env, "RAY_AUTH_TOKEN": "0" * 32}
+    (tmp_path / "space2.yaml").write_text(TINY_FIXED.format(name="wrong"))
+    proc = on_cluster(
+        cluster, "run", "space2.yaml", "--storage-path", "res", cwd=tmp_path, env=wrong
+    )
+    assert proc.returncode == 1
+    (line,) = proc.stderr.strip().splitlines()
+    assert "refused the token from the RAY_AUTH_TOKEN variable" in line
+
+
+def _finished_search_trials(scenario: Path) -> list[Path]:
+    """Final results of the search's trials (not the baseline's own trial)."""
+    return [
+        f
+        for f in scenario.glob("*/checkpoint_*/result.json")
+        if not json.loads((f.parent.parent / "params.json").read_text()).get("__baseline__")
+    ]
 
 
 def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_path: Path) -> None:
@@ -155,13 +249,15 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
         "--address",
         cluster.address,
     ]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
     exp = tmp_path / "res" / "resumable" / "scenario-0"
     deadline = time.time() + 300
-    while time.time() < deadline and len(list(exp.glob("*/checkpoint_*/result.json"))) < 1:
+    while time.time() < deadline and not _finished_search_trials(exp):
         assert proc.poll() is None, "the sweep ended before it was interrupted"
         time.sleep(0.5)
-    first_done = list(exp.glob("*/checkpoint_*/result.json"))
+    first_done = _finished_search_trials(exp)
     assert first_done, "no trial finished in time"
     # status reads the folder while the sweep runs.
     live = aesweep("status", "res/resumable", cwd=tmp_path)
@@ -172,7 +268,7 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
     proc.wait(timeout=120)
     assert not (tmp_path / "res" / "resumable" / "summary.json").exists()
 
-    resumed = aesweep("resume", "res/resumable", "--address", cluster.address, cwd=tmp_path)
+    resumed = on_cluster(cluster, "resume", "res/resumable", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "resumable" / "summary.json").read_text())
     assert summary["num_trials"] == 4 and summary["status_counts"] == {"TERMINATED": 4}
@@ -191,7 +287,7 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(complete) >= 4
 
-    again = aesweep("resume", "res/resumable", "--address", cluster.address, cwd=tmp_path)
+    again = on_cluster(cluster, "resume", "res/resumable", cwd=tmp_path)
     assert again.returncode == 0 and "already finished" in again.stdout
 
 
@@ -201,8 +297,8 @@ def test_dashboard_needs_the_token(cluster: LocalCluster) -> None:
     with pytest.raises(urllib.error.HTTPError) as denied:
         urllib.request.urlopen(url, timeout=10)
     assert denied.value.code in (401, 403)
-    token = (Path.home() / ".ray" / "auth_token").read_text().strip()
-    request = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"})
+    headers = {"Authorization": f"Bearer {cluster.token}"}
+    request = urllib.request.Request(url, headers=headers)
     body = json.loads(urllib.request.urlopen(request, timeout=10).read())
     assert body["ray_version"].startswith("2.60")
 
@@ -212,9 +308,7 @@ def test_existing_experiment_is_not_overwritten(cluster: LocalCluster, tmp_path:
     exp.mkdir(parents=True)
     (exp / "spec.yaml").write_text("name: taken\n")
     (tmp_path / "space.yaml").write_text(spec_text("taken"))
-    proc = aesweep(
-        "run", "space.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 2 and "aesweep resume" in proc.stderr
     assert (exp / "spec.yaml").read_text() == "name: taken\n"
 
@@ -227,15 +321,7 @@ def test_fixed_search_seed_repeats_configs_and_metrics(
     for name in ("first", "second"):
         text = spec_text(name, samples=3, concurrent=1, episodes=6) + "baseline: false\n"
         (tmp_path / f"{name}.yaml").write_text(text)
-        proc = aesweep(
-            "run",
-            f"{name}.yaml",
-            "--storage-path",
-            "res",
-            "--address",
-            cluster.address,
-            cwd=tmp_path,
-        )
+        proc = on_cluster(cluster, "run", f"{name}.yaml", "--storage-path", "res", cwd=tmp_path)
         assert proc.returncode == 0, proc.stderr[-3000:]
         summary = json.loads((tmp_path / "res" / name / "summary.json").read_text())
         trials = sorted(summary["trials"], key=lambda t: t["trial_config"]["ae"]["latent_dim"])
@@ -254,9 +340,7 @@ def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
         "baseline: false\n"
     )
     (tmp_path / "asha.yaml").write_text(text)
-    proc = aesweep(
-        "run", "asha.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    proc = on_cluster(cluster, "run", "asha.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "asha" / "summary.json").read_text())
     assert summary["num_trials"] == 6
@@ -264,8 +348,10 @@ def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
     assert stopped, "ASHA stopped no trial"
     for t in stopped:
         assert t["episodes"] < 20
-        # Censored at the full budget: an early stop never looks better than the end would.
-        assert t["metrics"]["episodes_to_threshold"] == 20
+        # Censored at the full budget (N + 1, C + 1): an early stop never looks better
+        # than the end would.
+        assert t["metrics"]["episodes_to_threshold"] == 21
+        assert t["metrics"]["steps_to_threshold"] == 20 * 1000 + 1
     storage = optuna.storages.JournalStorage(
         optuna.storages.journal.JournalFileBackend(
             str(tmp_path / "res" / "asha" / "optuna.journal")
@@ -289,9 +375,7 @@ search: {max_concurrent: 2}
 report_every: 3
 """
     (tmp_path / "grid.yaml").write_text(text)
-    proc = aesweep(
-        "run", "grid.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    proc = on_cluster(cluster, "run", "grid.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "grid" / "summary.json").read_text())
     cells = sorted((t["obs_noise_std"], t["params"]["ae.latent_dim"]) for t in summary["trials"])
@@ -318,9 +402,7 @@ baseline: false
 report_every: 4
 """
     (tmp_path / "diverge.yaml").write_text(text)
-    proc = aesweep(
-        "run", "diverge.yaml", "--storage-path", "res", "--address", cluster.address, cwd=tmp_path
-    )
+    proc = on_cluster(cluster, "run", "diverge.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "diverge" / "summary.json").read_text())
     by_lr = {t["params"]["dqn.lr"]: t for t in summary["trials"]}
@@ -368,7 +450,9 @@ max_failures: 2
         "--address",
         cluster.address,
     ]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+    )
     exp = tmp_path / "res" / "killed" / "scenario-0"
     deadline = time.time() + 300
     pid = None
@@ -406,6 +490,15 @@ max_failures: 2
     assert episodes[-1] == 80 and max(episodes) == 80
 
 
+def _alive(pid: int) -> bool:
+    """Running, not a zombie waiting for its parent."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
 def _available_bytes() -> int:
     for line in Path("/proc/meminfo").read_text().splitlines():
         if line.startswith("MemAvailable:"):
@@ -413,6 +506,7 @@ def _available_bytes() -> int:
     raise AssertionError("no MemAvailable in /proc/meminfo")
 
 
+@pytest.mark.slow
 def test_worker_killed_by_rays_memory_monitor_is_restored(tmp_path: Path) -> None:
     """Real memory pressure: Ray's monitor kills the trial's worker; the sweep carries on.
 
@@ -449,7 +543,9 @@ checkpoint_every: 10
         cmd = [sys.executable, "-m", "aesweep.cli", "run", "oom.yaml", "--storage-path", "res"]
         cmd += ["--address", cluster.address]
         with log.open("wb") as out:
-            proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(
+                cmd, cwd=tmp_path, env=cluster.client_env, stdout=out, stderr=subprocess.STDOUT
+            )
         exp = tmp_path / "res" / "oom" / "scenario-0"
         deadline = time.time() + 300
         pid = None
@@ -460,14 +556,21 @@ checkpoint_every: 10
             if results and list(exp.glob("*/checkpoint_*/state.pt")):
                 pid = json.loads(results[0].read_text().splitlines()[0])["pid"]
         assert pid is not None, "no checkpoint in time"
-        used = total - _available_bytes()
-        ballast = np.ones(int(threshold * total - used + gib) // 8)  # touched: resident
+        # Take memory in 64 MiB chunks until the kill, then give it all back at once: the
+        # node is over the threshold only while the monitor acts, and not while the
+        # trial is retried (held any longer, every new worker is killed too).
+        chunk = 64 * 2**20 // 8
+        ballast = []
+        limit = int(threshold * total - (total - _available_bytes()) + gib)
         try:
-            while time.time() < deadline and Path(f"/proc/{pid}").exists():
-                time.sleep(0.05)
+            while time.time() < deadline and _alive(pid):
+                if len(ballast) * chunk * 8 < limit:
+                    ballast.append(np.ones(chunk))  # touched: resident
+                else:
+                    time.sleep(0.02)
         finally:
             del ballast
-        assert not Path(f"/proc/{pid}").exists(), "Ray's memory monitor did not kill the trial"
+        assert not _alive(pid), "Ray's memory monitor did not kill the trial"
         proc.wait(timeout=300)
         output = log.read_text()
         assert proc.returncode == 0, output[-3000:]
@@ -497,7 +600,13 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
         "--address",
         cluster.address,
     ]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=cluster.client_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     exp = tmp_path / "res" / "crash" / "scenario-0"
     deadline = time.time() + 300
     while time.time() < deadline and len(list(exp.glob("*/checkpoint_*/result.json"))) < 2:
@@ -508,7 +617,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
 
-    resumed = aesweep("resume", "res/crash", "--address", cluster.address, cwd=tmp_path)
+    resumed = on_cluster(cluster, "resume", "res/crash", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "crash" / "summary.json").read_text())
     assert summary["status_counts"] == {"TERMINATED": 4}
@@ -554,7 +663,9 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
         "--address",
         cluster.address,
     ]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     samples: list[tuple[int, float]] = []
     exp = tmp_path / "res" / "load" / "scenario-0"
     while proc.poll() is None:
@@ -584,3 +695,147 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
     late = [rss for done, rss in samples if done >= 25]
     assert early and late
     assert max(late) < max(early) + 100, (max(early), max(late))
+
+
+def test_sweep_with_confirm_reruns_the_top_on_fresh_seeds(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    text = spec_text("confirmed", samples=3, concurrent=2, episodes=6)
+    text += "confirm: {top: 2, seeds: 2, episodes: 8}\n"
+    (tmp_path / "space.yaml").write_text(text)
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "confirmed"
+    summary = json.loads((exp / "summary.json").read_text())
+    confirmation = summary["confirmed"]
+    assert confirmation["finished"] and confirmation["seeds"] == 2
+    assert len(confirmation["candidates"]) == 2
+    searched_ids = [t["trial_id"] for t in summary["trials"]]
+    searched_agents = {
+        s for t in summary["trials"] for s in TrialConfig.from_dict(t["trial_config"]).seed_list
+    }
+    for row in confirmation["candidates"]:
+        assert row["trial_id"] in searched_ids
+        confirmed = row["confirmed"]
+        assert not searched_agents & set(confirmed["agent_seeds"])  # fresh seeds
+        assert confirmed["aggregate"]["auc"]["iqm"] is not None and "gain" in confirmed
+        assert row["searched"]["metrics"]  # side by side
+    # The baseline on the fresh seeds went to the cache too.
+    (ref,) = confirmation["baselines"].values()
+    assert (tmp_path / "res" / "baselines" / f"{ref['key']}.json").exists()
+    # best.yaml is the best confirmed config.
+    best_text = (exp / "best.yaml").read_text()
+    assert best_text.startswith("# best confirmed config")
+    assert confirmation["best"]["rank_confirmed"] == 1
+    assert yaml.safe_load(best_text) == confirmation["best"]["trial_config"]
+    status = aesweep("status", str(exp), cwd=tmp_path)
+    assert status.returncode == 0 and "confirmed on 2 fresh seeds" in status.stdout
+    report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    markdown = (tmp_path / "report" / "report.md").read_text()
+    assert "## Confirmed on fresh seeds" in markdown
+    rows = [
+        r
+        for r in markdown.split("## Confirmed on fresh seeds")[1].splitlines()
+        if r[:3] in ("| 1", "| 2")
+    ]
+    assert len(rows) == 2
+    # export's first config is the best confirmed one.
+    exported = aesweep("export", str(exp), cwd=tmp_path)
+    assert yaml.safe_load(exported.stdout) == confirmation["best"]["trial_config"]
+
+
+@pytest.mark.slow
+def test_confirm_interrupted_then_continued(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = spec_text("toconfirm", samples=2, concurrent=2, episodes=5)
+    text += "baseline: false\ncheckpoint_every: 10\n"
+    (tmp_path / "space.yaml").write_text(text)
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "toconfirm"
+    cmd = [sys.executable, "-m", "aesweep.cli", "confirm", str(exp), "--top", "2"]
+    cmd += ["--seeds", "2", "--episodes", "150", "--address", cluster.address]
+    log = tmp_path / "confirm.log"
+    with log.open("wb") as out:
+        first = subprocess.Popen(
+            cmd, cwd=tmp_path, env=cluster.client_env, stdout=out, stderr=subprocess.STDOUT
+        )
+    folder = exp / "confirm"
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(folder.glob("*/checkpoint_*/state.pt")):
+        assert first.poll() is None, log.read_text()[-3000:]
+        time.sleep(0.2)
+    first.send_signal(signal.SIGINT)
+    first.wait(timeout=120)
+    assert first.returncode == 130, log.read_text()[-3000:]
+    assert "aesweep confirm" in log.read_text()
+    assert not (exp / "confirm.json").exists()
+
+    other = aesweep("confirm", str(exp), "--seeds", "3", cwd=tmp_path, env=cluster.client_env)
+    assert other.returncode == 1 and "already holds a confirmation" in other.stderr
+
+    again = on_cluster(cluster, "confirm", str(exp), cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    confirmation = json.loads((exp / "confirm.json").read_text())
+    assert confirmation["finished"] and confirmation["episodes"] == 150
+    finals = [json.loads(p.read_text()) for p in folder.glob("*/checkpoint_*/result.json")]
+    assert len(finals) == 2  # two candidates, no baseline (the sweep has none)
+    assert all([len(r) for r in f["per_seed"]["returns"]] == [150, 150] for f in finals)
+    assert any(f["resumes"] for f in finals)  # a run continued from its checkpoint
+    done = aesweep("confirm", str(exp), cwd=tmp_path)
+    assert done.returncode == 0 and "already finished" in done.stdout
+
+
+def test_repeated_suggestions_reuse_the_finished_result(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    text = TINY_FIXED.format(name="repeats").replace(
+        "{type: grid, values: [3]}", "{type: choice, values: [3]}"
+    )
+    text += "search: {sampler: tpe, num_samples: 3, max_concurrent: 1}\n"
+    (tmp_path / "space.yaml").write_text(text)
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "repeats" / "summary.json").read_text())
+    trials = summary["trials"]
+    assert summary["status_counts"] == {"TERMINATED": 3}
+    originals = [t for t in trials if not t.get("duplicate_of")]
+    assert len(originals) == 1  # one config, run once
+    for t in trials:
+        if t.get("duplicate_of"):
+            assert t["duplicate_of"] == originals[0]["trial_id"]
+            assert t["metrics"] == originals[0]["metrics"]
+
+
+def test_baseline_is_a_tune_trial_and_a_gain_objective_waits_for_it(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    text = spec_text("gainobj", samples=2, concurrent=2, episodes=6)
+    text += "objective: {metric: gain}\n"
+    (tmp_path / "space.yaml").write_text(text)
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "gainobj"
+    scenario = exp / "scenario-0"
+    dirs = [d for d in scenario.iterdir() if (d / "params.json").exists()]
+    baseline_dirs = [
+        d for d in dirs if json.loads((d / "params.json").read_text()).get("__baseline__")
+    ]
+    assert len(dirs) == 3 and len(baseline_dirs) == 1  # Tune ran (and counted) the baseline
+
+    def reports(folder: Path) -> list[dict[str, Any]]:
+        lines = (folder / "result.json").read_text().splitlines()
+        return [json.loads(line) for line in lines if line.strip()]
+
+    baseline_end = reports(baseline_dirs[0])[-1]["timestamp"]
+    for d in dirs:
+        if d not in baseline_dirs:
+            assert reports(d)[0]["timestamp"] >= baseline_end  # held until the baseline
+    summary = json.loads((exp / "summary.json").read_text())
+    assert summary["num_trials"] == 2 and summary["baselines"][0]["available"]
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(exp / "optuna.journal"))
+    )
+    study = optuna.load_study(study_name="gainobj.scenario-0", storage=storage)
+    assert len(study.trials) == 2  # the baseline never reached Optuna
+    assert all(t.state == optuna.trial.TrialState.COMPLETE and t.value > 0 for t in study.trials)

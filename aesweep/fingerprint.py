@@ -1,0 +1,74 @@
+"""What a cached result was computed with: aesweep's own source and the libraries' versions.
+
+A baseline cached under a key is reused by every later sweep with that key, so the key
+must change whenever the code that produced it could: the source text of every module
+a baseline's result depends on, and the versions of the numerical libraries under it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+from pathlib import Path
+
+# The modules a baseline's result depends on (the autoencoder is not among them).
+# (jsonio: how numbers are stored; trainable: how a baseline trial runs and reports.)
+BASELINE_MODULES = (
+    "config",
+    "env",
+    "nets",
+    "dqn",
+    "seeding",
+    "metrics",
+    "pipeline",
+    "jsonio",
+    "trainable",
+)
+# A trial's result depends on these too.
+TRIAL_MODULES = (*BASELINE_MODULES, "autoencoder")
+LIBRARIES = ("torch", "numpy", "scipy", "gymnasium", "box2d")
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def source_fingerprint(modules: tuple[str, ...], package_dir: Path = PACKAGE_DIR) -> str:
+    """SHA-256 over the named modules' source files, in order, with their names."""
+    digest = hashlib.sha256()
+    for name in modules:
+        digest.update(name.encode() + b"\0")
+        digest.update((package_dir / f"{name}.py").read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str]:
+    """Installed versions, read from package metadata (nothing is imported)."""
+    out = {}
+    for name in names:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def baseline_fingerprint(package_dir: Path = PACKAGE_DIR) -> dict[str, object]:
+    return {
+        "source_sha256": source_fingerprint(BASELINE_MODULES, package_dir),
+        "libraries": library_versions(),
+    }
+
+
+def result_key(config_data: dict[str, object], package_dir: Path = PACKAGE_DIR) -> str:
+    """Identity of a trial's result: its resolved config (seeds included) and the code.
+
+    Runs are deterministic, so two trials with one key have the same result.
+    """
+    import json
+
+    key = {
+        "config": config_data,
+        "source_sha256": source_fingerprint(TRIAL_MODULES, package_dir),
+        "libraries": library_versions(),
+    }
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]
