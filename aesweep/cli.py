@@ -462,7 +462,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run a sweep on Ray Tune with Optuna")
     run.add_argument("space", help="sweep spec YAML (a trial config plus space, search, ...)")
-    run.add_argument("--storage-path", default="aesweep_results", help="results folder")
+    run.add_argument(
+        "--storage-path",
+        default="aesweep_results",
+        help="results folder (default: ./aesweep_results); DIR/NAME holds the sweep",
+    )
     run.add_argument("--name", help="experiment name (default: the spec's name or file name)")
     run.add_argument("--address", help="join this Ray cluster instead of starting one")
     run.add_argument("--num-samples", type=int, help="override search.num_samples")

@@ -342,6 +342,8 @@ def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
     (tmp_path / "asha.yaml").write_text(text)
     proc = on_cluster(cluster, "run", "asha.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # 20 episodes never reach the threshold: the run says the objective was flat.
+    assert "episodes_to_threshold was censored" in proc.stdout and "metric: auc" in proc.stdout
     summary = json.loads((tmp_path / "res" / "asha" / "summary.json").read_text())
     assert summary["num_trials"] == 6
     stopped = [t for t in summary["trials"] if not t["finished_budget"]]
@@ -483,6 +485,14 @@ max_failures: 2
         assert len(returns) == 80  # no gap, no duplicate
         done = len(saved["returns"][k])
         assert returns[:done] == saved["returns"][k]  # the log before the kill is kept
+    # The resume is on record, and every env step counts: the logged episodes plus the
+    # unfinished ones dropped on the resume (they are in the replay, and were learnt from).
+    resumes = final["resumes"]
+    assert len(resumes) >= 1 and all(r["at"] and r["step"] > 0 for r in resumes)
+    dropped = sum(sum(r["dropped_steps"]) for r in resumes)
+    logged = sum(sum(s) for s in final["per_seed"]["episode_steps"])
+    assert final["timing"]["env_steps"] == logged + dropped
+    assert all(len(r["episodes"]) == 2 for r in resumes)
     episodes = [
         json.loads(line)["episodes"]
         for line in (trial_dir / "result.json").read_text().splitlines()
