@@ -216,6 +216,14 @@ def bootstrap_ci(
     return [float(res.confidence_interval.low), float(res.confidence_interval.high)]
 
 
+def iqm_is_lower_bound(values: Sequence[float] | np.ndarray, censored_above: float) -> bool:
+    """True when a censored value (> ``censored_above``) is inside the IQM's middle half:
+    the IQM of the true values is then at least the one computed."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    cut = int(0.25 * x.size)  # what scipy's trim_mean(0.25) drops from each end
+    return bool(np.any(x[cut : x.size - cut] > censored_above))
+
+
 def aggregate(values: Sequence[float] | np.ndarray, rng: np.random.Generator) -> dict[str, Any]:
     """Across seeds: mean, IQM, and the 95 % percentile-bootstrap CI of the IQM.
 
@@ -338,6 +346,8 @@ def format_stat(
         return "-"
     ci = stat.get("ci95")
     text = format_number(stat["iqm"], digits, censored_above)
+    if stat.get("lower_bound") and not text.startswith(">"):
+        text = "≥ " + text  # censored seeds inside the IQM: the truth is at least this
     if ci:
         low, high = (format_number(v, digits, censored_above) for v in ci)
         text += f" [{low}, {high}]"

@@ -21,6 +21,7 @@ from aesweep.metrics import (
     aggregate,
     auc_delta,
     censoring,
+    iqm_is_lower_bound,
     is_lower_better,
     paired_gain,
     probability_of_improvement,
@@ -120,11 +121,13 @@ def score_arm(
     for name in METRIC_NAMES:
         per_seed[name] = [getattr(m, name) for m in per_seed_metrics]
     boot = stream(config.seed, "bootstrap")
-    return {
-        "censoring": censor.to_dict(),
-        "per_seed": per_seed,
-        "aggregate": {name: aggregate(per_seed[name], boot) for name in METRIC_NAMES},
-    }
+    aggregates = {name: aggregate(per_seed[name], boot) for name in METRIC_NAMES}
+    for name, level in (
+        ("episodes_to_threshold", censor.episodes),
+        ("steps_to_threshold", censor.step_ceiling),
+    ):
+        aggregates[name]["lower_bound"] = iqm_is_lower_bound(per_seed[name], level)
+    return {"censoring": censor.to_dict(), "per_seed": per_seed, "aggregate": aggregates}
 
 
 def compare(result: dict[str, Any], baseline: dict[str, Any], seed: int) -> dict[str, Any]:

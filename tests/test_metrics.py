@@ -18,6 +18,7 @@ from aesweep.metrics import (
     format_number,
     format_stat,
     iqm,
+    iqm_is_lower_bound,
     is_lower_better,
     moving_average,
     paired_gain,
@@ -210,3 +211,13 @@ def test_a_seed_stopped_before_its_budget_bounds_nothing() -> None:
     assert stopped["ratio_bound"] == ["unknown", "exact"] and stopped["bound"] == "unknown"
     capped_baseline = paired_gain([601, 400], [300, 200], 600, rng, [False, True], None)
     assert capped_baseline["ratio_bound"][0] == "unknown"
+
+
+def test_an_iqm_over_censored_seeds_is_marked_as_a_lower_bound() -> None:
+    """[300, 400, 500, 600, 1001 x 4] with N = 1000: half the seeds never reached."""
+    values = [300, 400, 500, 600, 1001, 1001, 1001, 1001]
+    assert iqm_is_lower_bound(values, 1000)
+    assert not iqm_is_lower_bound([300, 400, 500, 600, 650, 700, 800, 1001], 1000)
+    stat = {**aggregate(values, np.random.default_rng(0)), "lower_bound": True}
+    assert format_stat(stat, 1, 1000).startswith("≥ 775.5")
+    assert format_stat({"iqm": 1001.0, "ci95": None, "lower_bound": True}, 1, 1000) == "> 1000"

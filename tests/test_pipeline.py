@@ -36,7 +36,9 @@ def test_paired_trial_is_reproducible_and_complete() -> None:
     assert a["baseline"]["arm"] == "baseline" and a["baseline"]["ae"] is None
     for name in METRIC_NAMES:
         assert len(a["per_seed"][name]) == 2
-        assert set(a["aggregate"][name]) == {"mean", "iqm", "ci95"}
+        censorable = name in ("episodes_to_threshold", "steps_to_threshold")
+        extra = {"lower_bound"} if censorable else set()
+        assert set(a["aggregate"][name]) == {"mean", "iqm", "ci95"} | extra
     # A threshold of -1000 is reached as soon as the window fills: episode W = 3.
     assert a["per_seed"]["episodes_to_threshold"] == [3, 3]
     assert a["per_seed"]["reached"] == [True, True]
