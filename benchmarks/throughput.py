@@ -1,13 +1,19 @@
-"""Throughput benchmark: raw env, aesweep at K = 1, 4, 16, and Stable-Baselines3 DQN.
+"""Throughput benchmark: raw env, aesweep at K = 1 to 64 (both arms), Stable-Baselines3 DQN.
 
-Run on one core (the process pins itself), torch with one thread:
+Run on one core (the process pins itself), torch with one thread, on an idle machine:
 
     make bench                       # or: .venv/bin/python benchmarks/throughput.py
     .venv/bin/python benchmarks/throughput.py --steps 20000 --json bench.json
 
+It first checks that the machine is idle (the other cores' busy time over a second, and
+the load average): beside a running job the Python env slows more than the matmuls and
+every ratio is flattered. A busy machine is refused unless ``--allow-busy``, and then the
+warning goes into the output and the JSON.
+
 Every aesweep figure is the DQN phase of a real trial (acting, env steps, replay,
-learning every 4 steps, soft target updates), baseline arm unless noted, counted as
-agent-steps per second: env steps summed over the K agents / wall time.
+learning every 4 steps, soft target updates), counted as agent-steps per second: env
+steps summed over the K agents / wall time. ``--whole-trial`` adds a whole 400-episode
+K = 16 baseline trial (later, longer episodes amortise the resets).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -28,6 +35,43 @@ import torch
 from aesweep.autoencoder import pretrain
 from aesweep.config import AEConfig, TrialConfig
 from aesweep.dqn import train_dqn
+
+
+def busy_fraction(cpu: int, seconds: float = 1.0) -> float:
+    """How busy the cores other than ``cpu`` were over ``seconds`` (0 idle, 1 all busy)."""
+
+    def times() -> dict[str, tuple[int, int]]:
+        out = {}
+        for line in Path("/proc/stat").read_text().splitlines():
+            name, *fields = line.split()
+            if name.startswith("cpu") and name != "cpu":
+                values = [int(v) for v in fields]
+                idle = values[3] + values[4]  # idle + iowait
+                out[name] = (sum(values) - idle, sum(values))
+        return out
+
+    before = times()
+    time.sleep(seconds)
+    after = times()
+    others = [n for n in after if n != f"cpu{cpu}"]
+    busy = sum(after[n][0] - before[n][0] for n in others)
+    total = sum(after[n][1] - before[n][1] for n in others)
+    return busy / total if total else 0.0
+
+
+def idle_check(cpu: int, allow_busy: bool) -> str | None:
+    """None on an idle machine; else the reason (refused unless ``allow_busy``)."""
+    busy = busy_fraction(cpu)
+    load = os.getloadavg()[0]
+    if busy < 0.10 and load < 0.8:
+        return None
+    reason = (
+        f"the machine is not idle: other cores {busy:.0%} busy, 1-minute load {load:.2f}; "
+        "figures measured beside other work flatter aesweep's ratios"
+    )
+    if not allow_busy:
+        raise SystemExit(f"throughput.py: {reason} (stop it, or pass --allow-busy)")
+    return reason
 
 
 def raw_env_rate(steps: int) -> float:
@@ -57,6 +101,25 @@ def aesweep_rate(k: int, steps: int, arm: str = "baseline", latent: int = 4) -> 
         encoder = pretrain(config.ae, "LunarLander-v3", 8, config.seed_list).encoder
     run = train_dqn(config, encoder)
     return {"k": k, "arm": arm, "agent_steps_per_s": sum(run.env_steps) / run.wall_s}
+
+
+def whole_trial_rate(k: int = 16, episodes: int = 400) -> dict[str, Any]:
+    config = TrialConfig.from_dict(
+        {
+            "seeds": k,
+            "arm": "baseline",
+            "budget": {"episodes": episodes},
+            "metrics": {"eval_episodes": 0},
+        }
+    )
+    run = train_dqn(config)
+    steps = sum(run.env_steps)
+    return {
+        "k": k,
+        "episodes": episodes,
+        "env_steps": steps,
+        "agent_steps_per_s": steps / run.wall_s,
+    }
 
 
 def sb3_rate(steps: int) -> float | None:
@@ -125,14 +188,20 @@ def main() -> None:
     parser.add_argument("--sb3-steps", type=int, default=10_000)
     parser.add_argument("--cpu", type=int, default=None, help="core to pin to (default: last)")
     parser.add_argument("--json", help="also write the figures here")
+    parser.add_argument("--ks", default="1,4,16,32,64", help="K values (default 1,4,16,32,64)")
+    parser.add_argument("--whole-trial", action="store_true", help="also a 400-episode K=16 trial")
+    parser.add_argument("--allow-busy", action="store_true", help="measure on a busy machine")
     args = parser.parse_args()
 
     cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
+    busy = idle_check(cpu, args.allow_busy)
+    if busy:
+        print(f"WARNING: {busy}")
     os.sched_setaffinity(0, {cpu})
     torch.set_num_threads(1)
     aesweep_rate(1, 500)  # warm-up: first-use imports and allocations
 
-    figures: dict[str, Any] = {"cpu": cpu, "steps_per_agent": args.steps}
+    figures: dict[str, Any] = {"cpu": cpu, "steps_per_agent": args.steps, "busy": busy}
     figures["raw_env_steps_per_s"] = raw_env_rate(30_000)
     raw = figures["raw_env_steps_per_s"]
     print(f"raw env (LunarLander-v3, random actions): {raw:,.0f} steps/s")
@@ -142,8 +211,12 @@ def main() -> None:
     else:
         print(f"Stable-Baselines3 DQN: {figures['sb3_steps_per_s']:,.0f} steps/s")
 
-    rows = [aesweep_rate(k, args.steps) for k in (1, 4, 16)]
-    rows.append(aesweep_rate(16, args.steps, arm="ae", latent=12))
+    ks = [int(k) for k in args.ks.split(",")]
+    rows = [
+        aesweep_rate(k, args.steps, arm, latent=12)  # the AE arm with the largest latent
+        for k in ks
+        for arm in ("baseline", "ae")
+    ]
     figures["aesweep"] = rows
     for row in rows:
         rate = row["agent_steps_per_s"]
@@ -152,6 +225,18 @@ def main() -> None:
             ratios += f", {rate / figures['sb3_steps_per_s']:.1f}x SB3"
         label = f"K={row['k']:>2} {row['arm']}" + (" latent 12" if row["arm"] == "ae" else "")
         print(f"aesweep {label:<22} {rate:>9,.0f} agent-steps/s  ({ratios})")
+
+    if args.whole_trial:
+        whole = whole_trial_rate()
+        figures["whole_trial"] = whole
+        rate = whole["agent_steps_per_s"]
+        ratios = f"{rate / raw:.0%} of raw env"
+        if figures["sb3_steps_per_s"]:
+            ratios += f", {rate / figures['sb3_steps_per_s']:.1f}x SB3"
+        print(
+            f"aesweep whole trial, K=16 baseline, {whole['episodes']} episodes: "
+            f"{rate:,.0f} agent-steps/s ({whole['env_steps']:,} steps; {ratios})"
+        )
 
     figures["ae_pretrain"] = [ae_pretrain_time(4, 4), ae_pretrain_time(16, 12)]
     for row in figures["ae_pretrain"]:
