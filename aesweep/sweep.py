@@ -43,6 +43,7 @@ from aesweep.results import (
     SweepInterrupted,
     baseline_key,
     load_experiment_spec,
+    scenario_baseline_key,
     scenario_finished,
     scenario_folder,
     summarize,
@@ -431,7 +432,11 @@ def run_experiment(exp_dir: Path, say: Printer) -> dict[str, Any]:
     spec = load_experiment_spec(exp_dir)
     cache = BaselineCache(exp_dir.parent / "baselines")
     for index in range(len(spec.scenarios)):
-        if scenario_finished(spec, exp_dir, index):
+        # Finished: every trial, and the baseline's own trial (it may end last).
+        has_baseline = not spec.baseline or (
+            cache.get(scenario_baseline_key(exp_dir, spec, index)) is not None
+        )
+        if scenario_finished(spec, exp_dir, index) and has_baseline:
             say(f"scenario {index}: finished earlier, kept")
             continue
         _run_scenario(spec, index, exp_dir, cache, say)
