@@ -1,7 +1,7 @@
 # Smoke sweep: does the whole machine work? Random search over the latent size and λ,
 # 2 seeds x 40 episodes per trial, 4 trials two at a time, with the paired baseline, then
 # the top 2 confirmed on 2 fresh seeds against a baseline on those seeds.
-# Far too short for results. About 2 minutes on 2 cores; `make run` runs it.
+# Far too short for results. About a minute on 2 cores (measured: 40 s search, 15 s confirmation); `make run` runs it.
 name: smoke
 seeds: 2
 scenario: {env_id: LunarLander-v3, obs_noise_std: 0.01}
