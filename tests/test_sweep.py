@@ -226,12 +226,20 @@ def test_token_in_home_joins_and_a_wrong_token_is_refused(
 
 
 def _finished_search_trials(scenario: Path) -> list[Path]:
-    """Final results of the search's trials (not the baseline's own trial)."""
-    return [
-        f
-        for f in scenario.glob("*/checkpoint_*/result.json")
-        if not json.loads((f.parent.parent / "params.json").read_text()).get("__baseline__")
-    ]
+    """Final results of the search's trials (not the baseline's own trial).
+
+    A trial folder's params.json may appear after its first checkpoint: such a trial is
+    not counted yet.
+    """
+    found = []
+    for final in scenario.glob("*/checkpoint_*/result.json"):
+        try:
+            params = json.loads((final.parent.parent / "params.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            continue
+        if not params.get("__baseline__"):
+            found.append(final)
+    return found
 
 
 def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_path: Path) -> None:
