@@ -475,8 +475,8 @@ max_failures: 2
             state_file = states[0]
             shutil.copy(state_file, tmp_path / "state.pt")
             trial_dir = state_file.parent.parent
-            first_line = (trial_dir / "result.json").read_text().splitlines()[0]
-            pid = json.loads(first_line)["pid"]
+            first = _first_report(trial_dir / "result.json")
+            pid = first["pid"] if first else None
     assert pid is not None, "no checkpoint in time"
     os.kill(pid, signal.SIGKILL)  # the trial's worker process, mid-trial
     out, _ = proc.communicate(timeout=300)
@@ -506,6 +506,14 @@ max_failures: 2
         for line in (trial_dir / "result.json").read_text().splitlines()
     ]
     assert episodes[-1] == 80 and max(episodes) == 80
+
+
+def _first_report(path: Path) -> dict[str, Any] | None:
+    """A trial's first report to Tune, or None while its line is still being written."""
+    try:
+        return dict(json.loads(path.read_text().splitlines()[0]))
+    except (OSError, IndexError, json.JSONDecodeError):
+        return None
 
 
 def _alive(pid: int) -> bool:
@@ -572,7 +580,8 @@ checkpoint_every: 10
             time.sleep(0.05)
             results = [r for r in exp.glob("*/result.json") if r.read_text().strip()]
             if results and list(exp.glob("*/checkpoint_*/state.pt")):
-                pid = json.loads(results[0].read_text().splitlines()[0])["pid"]
+                first = _first_report(results[0])
+                pid = first["pid"] if first else None
         assert pid is not None, "no checkpoint in time"
         # Take memory in 64 MiB chunks until the kill, then give it all back at once: the
         # node is over the threshold only while the monitor acts, and not while the
