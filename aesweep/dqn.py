@@ -28,6 +28,27 @@ from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views,
 from aesweep.seeding import BlockStream, int_seed, resume_reset_seed, stream, torch_generator
 
 
+def bound_heap_growth() -> None:
+    """Fix glibc's mmap threshold at its default (128 KiB), process-wide, on Linux.
+
+    glibc raises the threshold each time a large block is freed; then the learning
+    step's batch-sized blocks come from the heap, which fragments and grows without
+    bound: a K = 16 trial measured 1.7 GB after 12,000 lockstep steps and 21 GB after
+    3.2 M agent-steps, against 0.4 GB with the threshold fixed (about 12 % slower).
+    """
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc (musl, ...)
+        return
+    m_mmap_threshold = -3
+    libc.mallopt(m_mmap_threshold, 128 * 1024)
+
+
 class DivergenceError(RuntimeError):
     """Training produced a non-finite loss, Q-value or return."""
 
@@ -92,6 +113,7 @@ def train_dqn(
     is dropped and a new one starts from a reset seeded by (seed, episodes done), so the
     episode log goes on with no gap and no duplicate.
     """
+    bound_heap_growth()
     dqn, budget = config.dqn, config.budget
     seeds = config.seed_list
     k_agents = len(seeds)

@@ -136,3 +136,34 @@ def test_checkpoint_is_taken_after_its_steps_learning_update() -> None:
         # One update on every step from the one where the replay first held a batch.
         expected = state["step"] - config.dqn.batch_size + 1
         assert int(state["adam"]["step"]) == expected
+
+
+MEMORY_CHILD = """
+import sys, torch
+torch.set_num_threads(1)
+from aesweep.config import TrialConfig
+from aesweep.dqn import train_dqn
+config = TrialConfig.from_dict({"seeds": 16, "arm": "baseline", "metrics": {"eval_episodes": 0},
+    "budget": {"episodes": 100000, "max_env_steps": int(sys.argv[1])}})
+train_dqn(config)
+print(open("/proc/self/status").read().split("VmHWM:")[1].split()[0])
+"""
+
+
+def test_memory_does_not_grow_with_the_length_of_training() -> None:
+    """glibc's rising mmap threshold once made a K = 16 trial grow to 21 GB; not again."""
+    import subprocess
+    import sys
+
+    def peak_mib(steps: int) -> float:
+        out = subprocess.run(
+            [sys.executable, "-c", MEMORY_CHILD, str(steps)],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=300,
+        )
+        return int(out.stdout.split()[-1]) / 1024
+
+    short, long = peak_mib(500), peak_mib(5000)  # 8,000 and 80,000 agent-steps
+    assert long - short < 150, (short, long)  # unfixed: about +650 MiB
