@@ -469,9 +469,12 @@ max_failures: 2
     while time.time() < deadline and pid is None:
         assert proc.poll() is None, "the sweep ended before a checkpoint"
         time.sleep(0.05)
-        states = list(exp.glob("*/checkpoint_*/state.pt"))
+        # A checkpoint is on disk before Tune registers it; the second is written only
+        # after the driver let the trial go on, so by then the first is registered.
+        states = sorted(exp.glob("*/checkpoint_*/state.pt"))
         results = list(exp.glob("*/result.json"))
-        if states and results and results[0].read_text().strip():
+        second = list(exp.glob("*/checkpoint_000001/state.pt"))
+        if second and results and results[0].read_text().strip():
             state_file = states[0]
             shutil.copy(state_file, tmp_path / "state.pt")
             trial_dir = state_file.parent.parent
@@ -789,7 +792,10 @@ def test_confirm_interrupted_then_continued(cluster: LocalCluster, tmp_path: Pat
         )
     folder = exp / "confirm"
     deadline = time.time() + 300
-    while time.time() < deadline and not list(folder.glob("*/checkpoint_*/state.pt")):
+    # A checkpoint is on disk before the driver has registered it (Tune's save call
+    # is a second round trip); the second one is written only after the driver let
+    # the trial go on, so by then the first is Tune's to restore from.
+    while time.time() < deadline and not list(folder.glob("*/checkpoint_000001/state.pt")):
         assert first.poll() is None, log.read_text()[-3000:]
         time.sleep(0.2)
     first.send_signal(signal.SIGINT)
