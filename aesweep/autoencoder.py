@@ -116,15 +116,29 @@ class Autoencoder:
 
         ``layers``: encoder layers followed by decoder layers.
         """
+        if lam == 0.0:
+            return self.reconstruction(layers, clean, noisy)
+        recon, contractive = self.loss_terms(layers, clean, noisy)
+        return recon + lam * contractive
+
+    def reconstruction(
+        self, layers: Layers, clean: torch.Tensor, noisy: torch.Tensor
+    ) -> torch.Tensor:
+        """Per-agent mean ‖decode(encode(noisy)) − clean‖², shape (K,)."""
         n = len(self.encoder.sizes) * 2 - 2
         enc, dec = layers[:n], layers[n:]
         recon = StackedMLP.forward(dec, StackedMLP.forward(enc, noisy))
-        recon_err = (recon - clean).pow(2).sum(-1).mean(-1)
-        if lam == 0.0:
-            return recon_err
+        return (recon - clean).pow(2).sum(-1).mean(-1)
+
+    def loss_terms(
+        self, layers: Layers, clean: torch.Tensor, noisy: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The two terms apart, (K,) each: reconstruction error and mean ‖J‖²_F (unweighted)."""
+        n = len(self.encoder.sizes) * 2 - 2
         with torch.no_grad():  # the masks carry no gradient
-            _, masks = StackedMLP.forward_with_masks(enc, clean)
-        return recon_err + lam * jacobian_sq_norm(enc, masks).mean(-1)
+            _, masks = StackedMLP.forward_with_masks(layers[:n], clean)
+        contractive = jacobian_sq_norm(layers[:n], masks).mean(-1)
+        return self.reconstruction(layers, clean, noisy), contractive
 
 
 def jacobian_sq_norm(layers: Layers, masks: Layers) -> torch.Tensor:
@@ -165,6 +179,10 @@ class PretrainResult:
     train_loss: list[list[float]]  # per agent: mean training loss since the previous record
     # (at step 0: the loss of the first batch, before any update)
     val_loss: list[list[float]]  # per agent: validation loss at each record (step 0 = untrained)
+    # The validation loss's two terms at each record, apart: the reconstruction error and
+    # the mean ‖J‖²_F before λ weights it (val_loss = reconstruction + λ·contractive).
+    val_reconstruction: list[list[float]]
+    val_contractive: list[list[float]]
     best_step: list[int]
     steps: list[int]  # per agent: steps trained before early stopping
     wall_s: float
@@ -189,17 +207,20 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     rows = torch.arange(k).unsqueeze(1)
     lam = config.contractive_lambda
 
-    def val_loss() -> torch.Tensor:
+    def val_terms() -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
-            return model.loss(layers, data.val_clean, data.val_noisy, lam)
+            return model.loss_terms(layers, data.val_clean, data.val_noisy)
 
-    best_val = val_loss()
+    recon, contractive = val_terms()
+    best_val = recon + lam * contractive if lam else recon
     best_layers = detached(layers)
     best_step = torch.zeros(k, dtype=torch.long)
     active = torch.ones(k, dtype=torch.bool)
     eval_steps: list[list[int]] = [[0] for _ in seeds]
     train_curve: list[list[float]] = [[] for _ in seeds]  # step 0: the first batch's loss
     val_curve = [[float(v)] for v in best_val]
+    recon_curve = [[float(v)] for v in recon]
+    contractive_curve = [[float(v)] for v in contractive]
     steps = [0] * k
     running = torch.zeros(k)
     for step in range(1, config.max_steps + 1):
@@ -213,7 +234,8 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
         if step % config.eval_every != 0 and step != config.max_steps:
             continue
         since = step - max(e[-1] for e in eval_steps)
-        current = val_loss()
+        recon, contractive = val_terms()
+        current = recon + lam * contractive if lam else recon
         improved = (current < best_val) & active
         best_val = torch.where(improved, current, best_val)
         copy_agents(best_layers, layers, improved)
@@ -222,6 +244,8 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
             eval_steps[i].append(step)
             train_curve[i].append(float(running[i]) / since)
             val_curve[i].append(float(current[i]))
+            recon_curve[i].append(float(recon[i]))
+            contractive_curve[i].append(float(contractive[i]))
             steps[i] = step
         running.zero_()
         active &= (step - best_step) < config.patience
@@ -233,6 +257,8 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
         eval_steps=eval_steps,
         train_loss=train_curve,
         val_loss=val_curve,
+        val_reconstruction=recon_curve,
+        val_contractive=contractive_curve,
         best_step=best_step.tolist(),
         steps=steps,
         wall_s=time.perf_counter() - start,

@@ -59,6 +59,8 @@ def run_arm(
             "eval_steps": ae.eval_steps,
             "train_loss": ae.train_loss,
             "val_loss": ae.val_loss,
+            "val_reconstruction": ae.val_reconstruction,
+            "val_contractive": ae.val_contractive,
             "best_step": ae.best_step,
             "steps": ae.steps,
         }

@@ -172,24 +172,39 @@ def _e2t_plot(arms: list[Arm], sigma: float, path: Path) -> None:
 
 
 def _ae_plot(with_ae: list[tuple[dict[str, Any], dict[str, Any]]], path: Path) -> None:
-    """AE losses of seed 0: one colour per config; solid validation, dotted training."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    """AE losses of seed 0, one colour per config.
+
+    Left, the total (solid validation, dotted training); then the validation loss's two
+    terms apart, the reconstruction error and ‖J‖²_F before λ weights it, so a λ that
+    hardly moves the total can be seen to move (or not move) the Jacobian.
+    """
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    total, recon, contractive = axes
     handles = []
     for i, (t, result) in enumerate(with_ae):
         ae, color = result["ae"], f"C{i % 10}"
         steps = np.asarray(ae["eval_steps"][0])
-        ax.plot(steps, ae["val_loss"][0], color=color)
-        ax.plot(steps, ae["train_loss"][0], color=color, linestyle=":")
+        total.plot(steps, ae["val_loss"][0], color=color)
+        total.plot(steps, ae["train_loss"][0], color=color, linestyle=":")
+        if "val_reconstruction" in ae:  # older results record only the total
+            recon.plot(steps, ae["val_reconstruction"][0], color=color)
+            contractive.plot(steps, ae["val_contractive"][0], color=color)
         handles.append(Line2D([], [], color=color, label=_label(t)))
     handles += [
         Line2D([], [], color="grey", label="validation (solid)"),
         Line2D([], [], color="grey", linestyle=":", label="training (dotted)"),
     ]
-    ax.set_yscale("log")
-    ax.set_xlabel("autoencoder step")
-    ax.set_ylabel("loss: reconstruction + λ·contractive (seed 0)")
-    ax.set_title("autoencoder training and validation loss")
-    ax.legend(handles=handles, fontsize=6)
+    titles = (
+        "total: reconstruction + λ·‖J‖²",
+        "validation reconstruction error",
+        "validation ‖J‖²_F (unweighted)",
+    )
+    for ax, title in zip(axes, titles, strict=True):
+        ax.set_yscale("log")
+        ax.set_xlabel("autoencoder step")
+        ax.set_title(title, fontsize=9)
+    total.set_ylabel("seed 0")
+    total.legend(handles=handles, fontsize=6)
     _save(fig, path)
 
 

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -83,3 +85,30 @@ def test_early_stopping_stops_each_agent() -> None:
         assert result.steps[k] < config.max_steps
         assert result.steps[k] - result.best_step[k] >= config.patience
         assert result.steps[k] - result.best_step[k] < config.patience + config.eval_every
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.3])
+def test_the_loss_terms_are_recorded_apart(lam: float) -> None:
+    config = AEConfig(
+        latent_dim=3,
+        contractive_lambda=lam,
+        max_steps=200,
+        eval_every=50,
+        dataset_size=1000,
+        validation_size=200,
+    )
+    result = pretrain(config, "LunarLander-v3", 8, [0, 1])
+    for k in range(2):
+        recon = np.asarray(result.val_reconstruction[k])
+        contractive = np.asarray(result.val_contractive[k])
+        assert len(recon) == len(contractive) == len(result.eval_steps[k])
+        # The total is the reconstruction plus λ times the unweighted ‖J‖²_F ...
+        np.testing.assert_allclose(result.val_loss[k], recon + lam * contractive, rtol=1e-6)
+        # ... which is measured even when λ = 0 gives it no weight, and moves with training.
+        assert (contractive > 0).all() and contractive[0] != contractive[-1]
+        assert recon[-1] < recon[0]
+    # A strong λ contracts the encoder more than none does, on the same seeds and data.
+    if lam:
+        free = pretrain(replace(config, contractive_lambda=0.0), "LunarLander-v3", 8, [0, 1])
+        for k in range(2):
+            assert result.val_contractive[k][-1] < free.val_contractive[k][-1]
