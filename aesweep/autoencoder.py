@@ -26,7 +26,15 @@ import torch
 
 from aesweep.config import AEConfig
 from aesweep.env import observation_bounds
-from aesweep.nets import Layers, StackedAdam, StackedMLP, copy_agents, detached
+from aesweep.nets import (
+    Layers,
+    StackedAdam,
+    StackedMLP,
+    backward_into,
+    copy_agents,
+    detached,
+    forward_into,
+)
 from aesweep.seeding import BlockStream, stream, torch_generator
 
 _LUNAR_IDS = ("LunarLander-v3", "LunarLander-v2")
@@ -169,6 +177,122 @@ def jacobian_sq_norm(layers: Layers, masks: Layers) -> torch.Tensor:
     return jac.view(k, b, -1).pow(2).sum(-1)
 
 
+class LossAndGrad:
+    """The pretraining loss (K,) and its gradient, written out by hand, into buffers made once.
+
+    The same arithmetic as ``Autoencoder.loss`` under autograd, op for op (so the same
+    numbers; ``tests/test_autoencoder.py`` checks), without autograd's graph and its
+    per-op allocations, which cost more than the matmuls at these sizes. The contractive
+    term's backward runs the Jacobian chain of :func:`jacobian_sq_norm` in reverse: each
+    ``chain @ W`` gives ``chainᵀ·d`` to W and ``d·Wᵀ`` to the chain, each mask multiplies
+    ``d`` again, and the first factor ``W ⊙ mask`` sums ``d ⊙ mask`` over the batch.
+    """
+
+    def __init__(self, model: Autoencoder, layers: Layers, batch_size: int, lam: float) -> None:
+        k, b = layers[0].shape[0], batch_size
+        self.model, self.layers, self.k, self.b, self.lam = model, layers, k, b, lam
+        self.n_enc = len(model.encoder.sizes) - 1  # encoder layers
+        widths = [w.shape[2] for w in layers[0::2]]
+        n_dec = len(widths) - self.n_enc
+        self.relu = [True] * (self.n_enc - 1) + [False] + [True] * (n_dec - 1) + [False]
+        self.outs = [torch.empty(k, b, w) for w in widths]
+        self.d_outs = [torch.empty(k, b, w) for w in widths]
+        self.grads = [torch.empty_like(t) for t in layers]
+        obs = widths[-1]
+        self.diff, self.sq = torch.empty(k, b, obs), torch.empty(k, b, obs)
+        self.row_err, self.recon = torch.empty(k, b), torch.empty(k)
+        self.d_recon_scale = torch.full((k, 1, 1), 1.0) / b  # autograd's mean backward
+        self.loss = torch.empty(k)
+        if lam == 0.0:
+            return
+        # The encoder's hidden layers at the clean input: pre-activations and masks.
+        hidden = widths[: self.n_enc - 1]
+        self.pre = [torch.empty(k, b, h) for h in hidden]
+        self.above = [torch.empty(k, b, h, dtype=torch.bool) for h in hidden]
+        self.masks = [torch.empty(k, b, h) for h in hidden]
+        self.hidden = [torch.empty(k, b, h) for h in hidden]
+        # The chain runs from the encoder's narrow end, as in jacobian_sq_norm.
+        enc_in, latent = model.obs_dim, model.latent_dim
+        self.transposed = enc_in > latent
+        self.n0 = min(enc_in, latent)
+        chain_widths = list(reversed(hidden)) if self.transposed else hidden
+        self.chain = [torch.empty(k, b * self.n0, w) for w in chain_widths]
+        self.d_chain = [torch.empty(k, b * self.n0, w) for w in chain_widths]
+        last = enc_in if self.transposed else latent
+        self.jac, self.d_jac = torch.empty(k, b * self.n0, last), torch.empty(k, b * self.n0, last)
+        self.jac_sq = torch.empty(k, b * self.n0, last)
+        self.per_sample, self.contractive = torch.empty(k, b), torch.empty(k)
+        self.d_jac_scale = torch.full((k, 1, 1), lam) / b  # λ, then the mean's 1/B
+        weights = layers[0 : 2 * self.n_enc : 2]
+        # Gradients of the chain's factors (W, or Wᵀ when the chain is transposed).
+        self.factor_grads = [
+            torch.empty(k, w.shape[2], w.shape[1]) if self.transposed else torch.empty_like(w)
+            for w in (reversed(weights) if self.transposed else weights)
+        ]
+
+    @torch.no_grad()
+    def __call__(self, clean: torch.Tensor, noisy: torch.Tensor) -> tuple[torch.Tensor, Layers]:
+        """Loss (K,) and gradients (one per layer) on a batch; both buffers are reused."""
+        # Reconstruction: mean over the batch of ‖decode(encode(noisy)) − clean‖².
+        recon = forward_into(self.layers, noisy, self.outs, self.relu)
+        torch.sub(recon, clean, out=self.diff)
+        torch.pow(self.diff, 2, out=self.sq)
+        torch.sum(self.sq, -1, out=self.row_err)
+        torch.mean(self.row_err, -1, out=self.recon)
+        d_last = self.d_outs[-1]
+        torch.mul(self.diff, 2.0, out=d_last).mul_(self.d_recon_scale)
+        backward_into(self.layers, noisy, self.outs, self.relu, d_last, self.grads, self.d_outs)
+        if self.lam == 0.0:
+            self.loss.copy_(self.recon)
+            return self.loss, self.grads
+        self._contractive(clean)
+        torch.mul(self.contractive, self.lam, out=self.loss).add_(self.recon)
+        return self.loss, self.grads
+
+    def _contractive(self, clean: torch.Tensor) -> None:
+        """Mean ‖J‖²_F at the clean inputs into ``self.contractive``; its gradient added."""
+        k, b, n0 = self.k, self.b, self.n0
+        weights = self.layers[0 : 2 * self.n_enc : 2]
+        x = clean
+        for i in range(self.n_enc - 1):  # masks carry no gradient
+            torch.baddbmm(self.layers[2 * i + 1], x, weights[i], out=self.pre[i])
+            torch.gt(self.pre[i], 0.0, out=self.above[i])
+            self.masks[i].copy_(self.above[i])
+            x = torch.mul(self.pre[i], self.masks[i], out=self.hidden[i])
+        factors = [w.transpose(1, 2) for w in reversed(weights)] if self.transposed else weights
+        masks = list(reversed(self.masks)) if self.transposed else self.masks
+
+        # Forward: chain₀ = F₀ ⊙ mask₀ per sample, chainⱼ = (chainⱼ₋₁ · Fⱼ) ⊙ maskⱼ,
+        # J = chain · F_last.
+        c = self.chain[0].view(k, b, n0, -1)
+        torch.mul(factors[0].unsqueeze(1), masks[0].unsqueeze(2), out=c)
+        for j in range(1, len(factors) - 1):
+            torch.bmm(self.chain[j - 1], factors[j], out=self.chain[j])
+            self.chain[j].view(k, b, n0, -1).mul_(masks[j].unsqueeze(2))
+        torch.bmm(self.chain[-1], factors[-1], out=self.jac)
+        torch.pow(self.jac, 2, out=self.jac_sq)
+        torch.sum(self.jac_sq.view(k, b, -1), -1, out=self.per_sample)
+        torch.mean(self.per_sample, -1, out=self.contractive)
+
+        # Backward, factor by factor from the far end.
+        torch.mul(self.jac, 2.0, out=self.d_jac)
+        self.d_jac.view(k, b, -1).mul_(self.d_jac_scale)
+        last = len(factors) - 1
+        torch.bmm(self.chain[-1].transpose(1, 2), self.d_jac, out=self.factor_grads[last])
+        d = self.d_chain[-1]
+        torch.bmm(self.d_jac, factors[last].transpose(1, 2), out=d)
+        for j in range(last - 1, 0, -1):
+            d.view(k, b, n0, -1).mul_(masks[j].unsqueeze(2))
+            torch.bmm(self.chain[j - 1].transpose(1, 2), d, out=self.factor_grads[j])
+            torch.bmm(d, factors[j].transpose(1, 2), out=self.d_chain[j - 1])
+            d = self.d_chain[j - 1]
+        d4 = d.view(k, b, n0, -1).mul_(masks[0].unsqueeze(2))
+        torch.sum(d4, 1, out=self.factor_grads[0])
+        grads = reversed(self.factor_grads) if self.transposed else self.factor_grads
+        for i, g in enumerate(grads):
+            self.grads[2 * i].add_(g.transpose(1, 2) if self.transposed else g)
+
+
 @dataclass(frozen=True)
 class PretrainResult:
     """K pretrained encoders (best validation weights) and their loss curves."""
@@ -200,7 +324,7 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     model = Autoencoder(obs_dim, config.hidden_dim, config.latent_dim)
     k = len(seeds)
     gens = [torch_generator(s, "ae_init") for s in seeds]
-    layers = model.encoder.init(gens, True) + model.decoder.init(gens, True)
+    layers = model.encoder.init(gens) + model.decoder.init(gens)
     adam = StackedAdam(layers, config.lr)
     batches = BlockStream([stream(s, "ae_batches") for s in seeds], config.batch_size, 256)
     n_train = data.train_clean.shape[1]
@@ -223,11 +347,12 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     contractive_curve = [[float(v)] for v in contractive]
     steps = [0] * k
     running = torch.zeros(k)
+    loss_and_grad = LossAndGrad(model, layers, config.batch_size, lam)
     for step in range(1, config.max_steps + 1):
         idx = torch.from_numpy((batches.next() * n_train).astype(np.int64))
-        loss = model.loss(layers, data.train_clean[rows, idx], data.train_noisy[rows, idx], lam)
-        adam.step(loss.sum(), None if bool(active.all()) else active)
-        running += loss.detach()
+        loss, grads = loss_and_grad(data.train_clean[rows, idx], data.train_noisy[rows, idx])
+        adam.apply(grads, None if bool(active.all()) else active)
+        running += loss
         if step == 1:
             for i, value in enumerate(loss.tolist()):
                 train_curve[i].append(value)

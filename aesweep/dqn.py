@@ -24,7 +24,8 @@ import torch
 
 from aesweep.config import TrialConfig
 from aesweep.env import env_dims, make_env
-from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views, soft_update
+from aesweep.learner import QLearner
+from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views
 from aesweep.seeding import BlockStream, int_seed, resume_reset_seed, stream, torch_generator
 
 
@@ -130,14 +131,13 @@ def train_dqn(
 
     # Networks: online and target Q, one Adam over the stacked parameters.
     qnet = StackedMLP((in_dim, *dqn.hidden_sizes, n_actions))
-    online = qnet.init([torch_generator(s, "q_init") for s in seeds], requires_grad=True)
+    online = qnet.init([torch_generator(s, "q_init") for s in seeds])
     target = detached(online)
     adam = StackedAdam(online, dqn.lr)
     online_rows = numpy_views(online)  # for acting, one row per agent
 
     # Replay: one row per transition, [s, a, r, terminated, s'], for every agent at once.
     # Every active agent adds one row per step, so all active agents share `size` and `pos`.
-    a_col, r_col, term_col, next_col = in_dim, in_dim + 1, in_dim + 2, in_dim + 3
     width = 2 * in_dim + 3
     # Touched up front (fill_), so a trial that fits in memory at its start fits to its end.
     replay = torch.empty(k_agents, dqn.buffer_size, width).fill_(0.0)
@@ -147,6 +147,9 @@ def train_dqn(
     size = pos = 0
     explore = BlockStream([stream(s, "exploration") for s in seeds], per_draw=2)
     replay_draws = BlockStream([stream(s, "replay") for s in seeds], dqn.batch_size, block=256)
+    learner = QLearner(
+        online, target, adam, replay_flat, in_dim, dqn.batch_size, dqn.gamma, dqn.tau
+    )
 
     eps = np.full(k_agents, dqn.eps_start)
     active = list(range(k_agents))
@@ -225,20 +228,11 @@ def train_dqn(
     checkpoint_due = False
 
     def learn() -> None:
-        idx = torch.from_numpy((replay_draws.next() * size).astype(np.int64)) + agent_offsets
-        batch = replay_flat.index_select(0, idx.view(-1)).view(k_agents, -1, width)
-        with torch.no_grad():
-            q_next = qnet.forward(target, batch[..., next_col:]).amax(-1)
-            # Bootstrap unless the episode *terminated*; a time-limit truncation bootstraps.
-            y = batch[..., r_col] + dqn.gamma * (1.0 - batch[..., term_col]) * q_next
-        q_all = qnet.forward(online, batch[..., :in_dim])
-        q = q_all.gather(-1, batch[..., a_col : a_col + 1].long()).squeeze(-1)
-        td = (q - y).pow(2).mean(-1)  # (K,) per-agent MSE
-        all_active = len(active) == k_agents
-        loss = td.sum() if all_active else (td * active_mask).sum()
-        adam.step(loss, None if all_active else active_mask)
-        soft_update(target, online, dqn.tau)  # after each learning step
-        loss_sum.add_(td.detach())
+        # A minibatch per agent from its own rows; then the TD step (aesweep.learner):
+        # per-agent mean squared TD error, Adam, soft target update.
+        rows = torch.from_numpy((replay_draws.next() * size).astype(np.int64)) + agent_offsets
+        td = learner.step(rows, None if len(active) == k_agents else active_mask)
+        loss_sum.add_(td)
         loss_count[active] += 1
 
     while active:

@@ -74,6 +74,54 @@ class StackedMLP:
         return x, masks
 
 
+_threshold_backward = torch.ops.aten.threshold_backward.grad_input
+
+
+def forward_into(layers: Layers, x: torch.Tensor, outs: Layers, relu: list[bool]) -> torch.Tensor:
+    """StackedMLP.forward into preallocated ``outs`` (one per layer), keeping every output.
+
+    ``relu[i]``: whether layer i's output goes through a ReLU (in place). Chained
+    networks (an encoder then a decoder) are one list with ``relu`` False at the seam.
+    """
+    for i, out in enumerate(outs):
+        torch.baddbmm(layers[2 * i + 1], x, layers[2 * i], out=out)
+        if relu[i]:
+            out.relu_()
+        x = out
+    return x
+
+
+def backward_into(
+    layers: Layers,
+    x: torch.Tensor,
+    outs: Layers,
+    relu: list[bool],
+    d_last: torch.Tensor,
+    grads: Layers,
+    d_outs: Layers,
+) -> None:
+    """The backward pass of :func:`forward_into`, as autograd computes it, into buffers.
+
+    ``d_last``: the loss's gradient at the last layer's output (before any ReLU there).
+    Writes each parameter's gradient into ``grads`` and uses ``d_outs`` (one per hidden
+    layer, the shape of ``outs[i]``) as scratch; the gradient at ``x`` is not computed.
+    """
+    d_out = d_last
+    for i in reversed(range(len(outs))):
+        inputs = x if i == 0 else outs[i - 1]
+        torch.bmm(inputs.transpose(1, 2), d_out, out=grads[2 * i])
+        torch.sum(d_out, 1, keepdim=True, out=grads[2 * i + 1])
+        if i == 0:
+            break
+        d_in = d_outs[i - 1]
+        torch.bmm(d_out, layers[2 * i].transpose(1, 2), out=d_in)
+        if relu[i - 1]:
+            # ReLU's backward passes the gradient where its output was positive: the op
+            # autograd calls (masked_fill_ does the same 30 times slower).
+            _threshold_backward(d_in, outs[i - 1], 0.0, grad_input=d_in)
+        d_out = d_in
+
+
 def numpy_views(layers: Layers) -> list[np.ndarray]:
     """NumPy arrays sharing memory with the layers: they see every in-place update."""
     return [t.detach().numpy() for t in layers]
@@ -125,7 +173,10 @@ class StackedAdam:
 
     def step(self, loss: torch.Tensor, active: torch.Tensor | None = None) -> None:
         """Backpropagate ``loss`` and update; ``active``: bool (K,), None means all."""
-        grads = list(torch.autograd.grad(loss, self.layers))
+        self.apply(list(torch.autograd.grad(loss, self.layers)), active)
+
+    def apply(self, grads: Layers, active: torch.Tensor | None = None) -> None:
+        """Update with given gradients (one per layer); ``active`` as in :meth:`step`."""
         kept = None
         if active is not None:
             frozen = ~active

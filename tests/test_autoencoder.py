@@ -7,7 +7,14 @@ import pytest
 import torch
 from torch.func import jacrev
 
-from aesweep.autoencoder import Autoencoder, jacobian_sq_norm, make_dataset, pretrain, sample_states
+from aesweep.autoencoder import (
+    Autoencoder,
+    LossAndGrad,
+    jacobian_sq_norm,
+    make_dataset,
+    pretrain,
+    sample_states,
+)
 from aesweep.config import AEConfig
 from aesweep.nets import StackedMLP
 
@@ -112,3 +119,31 @@ def test_the_loss_terms_are_recorded_apart(lam: float) -> None:
         free = pretrain(replace(config, contractive_lambda=0.0), "LunarLander-v3", 8, [0, 1])
         for k in range(2):
             assert result.val_contractive[k][-1] < free.val_contractive[k][-1]
+
+
+@pytest.mark.parametrize(
+    ("latent", "hidden", "batch_size", "lam"),
+    [(12, 64, 64, 1e-4), (3, 64, 64, 0.1), (8, 32, 50, 1e-2), (16, 64, 64, 0.0), (1, 16, 7, 1.0)],
+)
+def test_the_hand_written_gradient_is_autograds(
+    latent: int, hidden: int, batch_size: int, lam: float
+) -> None:
+    """Loss and gradient equal autograd's on Autoencoder.loss, bit for bit.
+
+    Latent 3 and 1 (< 8 inputs) take the transposed Jacobian chain, 8 and above the direct one.
+    """
+    model = Autoencoder(8, hidden, latent)
+    gens = [torch.Generator().manual_seed(s) for s in range(3)]
+    layers = model.encoder.init(gens) + model.decoder.init(gens)
+    gen = torch.Generator().manual_seed(7)
+    step = LossAndGrad(model, layers, batch_size, lam)
+    for _ in range(3):  # buffers are reused: a second call must not see the first's values
+        clean = torch.randn(3, batch_size, 8, generator=gen)
+        noisy = clean + 0.1 * torch.randn(3, batch_size, 8, generator=gen)
+        loss, grads = step(clean, noisy)
+        leaves = [t.clone().requires_grad_(True) for t in layers]
+        expected = model.loss(leaves, clean, noisy, lam)
+        expected_grads = torch.autograd.grad(expected.sum(), leaves)
+        assert torch.equal(loss, expected.detach())
+        for ours, theirs in zip(grads, expected_grads, strict=True):
+            torch.testing.assert_close(ours, theirs, rtol=0, atol=0)
