@@ -182,6 +182,81 @@ def peak_rss_mib_k16_latent12() -> float:
     return int(out.stdout.strip().splitlines()[-1]) / 1024
 
 
+TRIAL_CHILD = """
+import json, os, sys, time
+import torch
+os.sched_setaffinity(0, range(os.cpu_count()))  # not the parent's pinning: as Ray runs trials
+torch.set_num_threads(1)
+from aesweep.config import TrialConfig
+from aesweep.pipeline import run_arm
+config = TrialConfig.from_dict(json.loads(sys.argv[1]))
+time.sleep(max(0.0, float(sys.argv[2]) - time.time()))  # start together, imports done
+result = run_arm(config)
+status = open("/proc/self/status").read().split("VmHWM:")[1]
+print(json.dumps({"timing": result["timing"], "peak_rss_mib": int(status.split()[0]) / 1024}))
+"""
+
+
+def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Run one trial process per config, all at once; each one's timing and peak memory."""
+    start_at = str(time.time() + 15)  # after every child's imports
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", TRIAL_CHILD, json.dumps(c), start_at],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for c in configs
+    ]
+    outs = [p.communicate()[0] for p in procs]
+    if any(p.returncode for p in procs):
+        raise SystemExit("throughput.py: a trial process failed")
+    return [json.loads(out.strip().splitlines()[-1]) for out in outs]
+
+
+def concurrency(steps: int) -> dict[str, Any]:
+    """Trial throughput of two K = 16 trials at once (one per core) against one alone."""
+    config = {
+        "seeds": 16,
+        "arm": "baseline",
+        "budget": {"episodes": 100_000, "max_env_steps": steps},
+        "metrics": {"eval_episodes": 0},
+    }
+    (alone,) = trial_processes([config])
+    pair = trial_processes([config, config])  # started at the same instant
+    one = alone["timing"]["wall_s"]
+    walls = [t["timing"]["wall_s"] for t in pair]
+    return {
+        "steps_per_agent": steps,
+        "one_trial_wall_s": one,
+        "two_trials_wall_s": walls,
+        # Trials finished per second, two at once (both done at the slower's end) against one.
+        "throughput_ratio": 2 * one / max(walls),
+    }
+
+
+def full_ae_trial(episodes: int) -> dict[str, Any]:
+    """A whole K = 16, latent 12 AE trial (σ_env 0.01): pretraining's share, memory."""
+    config = {
+        "seeds": 16,
+        "arm": "ae",
+        "ae": {"latent_dim": 12},
+        "budget": {"episodes": episodes},
+        "metrics": {"window": min(100, episodes)},
+    }
+    (trial,) = trial_processes([config])
+    timing = trial["timing"]
+    return {
+        "episodes": episodes,
+        "wall_s": timing["wall_s"],
+        "ae_wall_s": timing["ae_wall_s"],
+        "ae_share": timing["ae_wall_s"] / timing["wall_s"],
+        "agent_steps_per_s": timing["agent_steps_per_s"],
+        "env_steps": timing["env_steps"],
+        "peak_rss_mib": trial["peak_rss_mib"],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=15_000, help="env steps per agent")
@@ -190,6 +265,17 @@ def main() -> None:
     parser.add_argument("--json", help="also write the figures here")
     parser.add_argument("--ks", default="1,4,16,32,64", help="K values (default 1,4,16,32,64)")
     parser.add_argument("--whole-trial", action="store_true", help="also a 400-episode K=16 trial")
+    parser.add_argument(
+        "--full-ae-trial",
+        type=int,
+        metavar="EPISODES",
+        help="also a whole K=16 latent-12 AE trial of EPISODES episodes (1000: ~10 min)",
+    )
+    parser.add_argument(
+        "--concurrent",
+        action="store_true",
+        help="also two K=16 trials at once against one (needs 2 idle cores)",
+    )
     parser.add_argument("--allow-busy", action="store_true", help="measure on a busy machine")
     args = parser.parse_args()
 
@@ -243,6 +329,25 @@ def main() -> None:
         print(
             f"AE pretraining, K={row['k']}, latent {row['latent']}, default settings: "
             f"{row['wall_s']:.1f} s (steps per agent {row['steps']})"
+        )
+    if args.full_ae_trial:
+        full = full_ae_trial(args.full_ae_trial)
+        figures["full_ae_trial"] = full
+        print(
+            f"whole AE trial, K=16 latent 12, {full['episodes']} episodes: "
+            f"{full['wall_s']:.0f} s, of it AE pretraining {full['ae_wall_s']:.1f} s "
+            f"({full['ae_share']:.1%}); {full['agent_steps_per_s']:,.0f} agent-steps/s "
+            f"({full['agent_steps_per_s'] / raw:.0%} of raw env); "
+            f"peak memory {full['peak_rss_mib']:.0f} MiB"
+        )
+    if args.concurrent:
+        pair = concurrency(args.steps)
+        figures["concurrency"] = pair
+        print(
+            f"two K=16 trials at once: {pair['throughput_ratio']:.2f}x the trial throughput "
+            f"of one (one alone {pair['one_trial_wall_s']:.1f} s; together "
+            + ", ".join(f"{w:.1f} s" for w in pair["two_trials_wall_s"])
+            + ")"
         )
     figures["peak_rss_mib_k16_latent12"] = peak_rss_mib_k16_latent12()
     rss = figures["peak_rss_mib_k16_latent12"]
