@@ -29,6 +29,7 @@ from aesweep.metrics import (
     format_gain,
     format_number,
     format_stat,
+    iqm,
     moving_average,
 )
 from aesweep.seeding import stream
@@ -208,6 +209,76 @@ def _ae_plot(with_ae: list[tuple[dict[str, Any], dict[str, Any]]], path: Path) -
     _save(fig, path)
 
 
+def _baseline_levels(metric: str, baseline: dict[str, Any] | None, budgets: list[int]) -> dict:
+    """The baseline's level of ``metric`` at each budget a trial ended at (ASHA stops some
+    early, and AUC over 150 episodes is not comparable with AUC over 600): {episodes: y}."""
+    if metric in ("gain", "auc_delta"):  # paired: equal to the baseline means 1 or 0
+        return {0: 1.0 if metric == "gain" else 0.0}
+    if metric != "auc" or baseline is None:
+        return {}
+    returns = baseline["per_seed"]["returns"]
+    return {n: iqm([float(np.mean(r[:n])) for r in returns]) for n in budgets}
+
+
+def _slice_plot(
+    spec: Any,
+    trials: list[dict[str, Any]],
+    baseline: dict[str, Any] | None,
+    sigma: float,
+    path: Path,
+) -> bool:
+    """The objective against each searched parameter, one panel each, coloured by the
+    number of episodes a trial ran (where ASHA stopped it), with the baseline's level at
+    each of those budgets. False when there is nothing to plot."""
+    metric = spec.objectives[0].metric
+    params = [p for p in spec.space if p.type != "grid" or len(p.values) > 1]
+    points = [
+        (t, y)
+        for t in trials
+        if t["status"] == "TERMINATED"
+        and t.get("episodes")
+        and (y := results.metric_value(t, metric)) is not None
+    ]
+    if not params or not points:
+        return False
+    budgets = sorted({int(t["episodes"]) for t, _ in points})
+    colour = {n: f"C{i % 10}" for i, n in enumerate(budgets)}
+    levels = _baseline_levels(metric, baseline, budgets)
+    columns = min(len(params), 2)
+    rows = -(-len(params) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(6 * columns, 3.6 * rows), squeeze=False)
+    for ax, param in zip(axes.flat, params, strict=False):
+        values = [t["params"].get(param.path) for t, _ in points]
+        if param.type in ("choice", "grid"):
+            names = [str(v) for v in param.values]
+            # Spread the points of one category a little, the same way every time.
+            x = [names.index(str(v)) + 0.25 * ((i * 0.618) % 1 - 0.5) for i, v in enumerate(values)]
+            ax.set_xticks(range(len(names)), names)
+        else:
+            x = [float(v) for v in values]
+            if param.log:
+                ax.set_xscale("log")
+        ax.scatter(
+            x, [y for _, y in points], s=18, c=[colour[int(t["episodes"])] for t, _ in points]
+        )
+        for n, level in levels.items():
+            ax.axhline(level, color=colour.get(n, "black"), linestyle="--", linewidth=1)
+        ax.set_xlabel(param.path)
+        ax.set_ylabel(_HEADERS.get(metric, metric))
+    for ax in list(axes.flat)[len(params) :]:
+        ax.axis("off")
+    handles = [
+        Line2D([], [], marker="o", linestyle="", color=colour[n], label=f"ran {n} episodes")
+        for n in budgets
+    ]
+    if levels:
+        handles.append(Line2D([], [], color="grey", linestyle="--", label="baseline, same budget"))
+    axes.flat[0].legend(handles=handles, fontsize=7)
+    fig.suptitle(f"σ_env = {sigma:g}: {_HEADERS.get(metric, metric)} against each parameter")
+    _save(fig, path)
+    return True
+
+
 def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     """Write PNG plots and report.md into ``out_dir``; return the report's path."""
     spec = results.load_experiment_spec(exp_dir)
@@ -238,6 +309,10 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
         name = f"episodes_to_threshold_scenario{index}.png"
         _e2t_plot(arms, sigma, out_dir / name)
         plots.append((f"σ_env = {sigma:g}: episodes to threshold", name))
+        name = f"slices_scenario{index}.png"
+        scenario_trials = [t for t in ranked if t["scenario"] == index]
+        if _slice_plot(spec, scenario_trials, baseline, sigma, out_dir / name):
+            plots.append((f"σ_env = {sigma:g}: the objective against each parameter", name))
 
     with_ae = [(t, full[t["trial_id"]]) for t in ranked if full.get(t["trial_id"], {}).get("ae")]
     if with_ae:

@@ -296,6 +296,7 @@ def test_report_table_and_plots_without_warnings(sweep: Path, tmp_path: Path) ->
     assert "≥: a lower bound" in markdown
     names = {p.name for p in out.glob("*.png")}
     assert {"returns_scenario0.png", "losses_scenario0.png", "autoencoder_loss.png"} <= names
+    assert "slices_scenario0.png" in names
     # Two trials with the same objective value: importances would be equal, so none.
     assert "optuna_history_scenario0.png" in names
     assert "optuna_importance_scenario0.png" not in names
@@ -333,6 +334,36 @@ def test_autoencoder_legend_has_one_entry_per_config(
     texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert texts == ["latent_dim=4", "latent_dim=2", "validation (solid)", "training (dotted)"]
     assert len(fig.axes[0].get_lines()) == 4  # two lines per config
+
+
+def test_baseline_levels_are_at_each_trials_budget() -> None:
+    baseline = {"per_seed": {"returns": BASE_RETURNS}}
+    # AUC over the first n episodes per seed, then the IQM (of two seeds: their mean).
+    # n = 4: seeds 0 and 0; n = 8: 0 and 2.5.
+    assert report._baseline_levels("auc", baseline, [4, 8]) == {4: 0.0, 8: 1.25}
+    assert report._baseline_levels("gain", baseline, [8]) == {0: 1.0}
+    assert report._baseline_levels("auc_delta", None, [8]) == {0: 0.0}
+    assert report._baseline_levels("final_return", baseline, [8]) == {}
+
+
+def test_slice_plot_shows_finished_trials_against_the_baseline(
+    sweep: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    figures: list[Any] = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    spec = results.load_experiment_spec(sweep)
+    trials = results.summarize(sweep)["trials"]
+    baseline = {"per_seed": {"returns": BASE_RETURNS}}
+    assert report._slice_plot(spec, trials, baseline, 0.01, sweep / "slices.png")
+    (fig,) = figures
+    ax = fig.axes[0]  # one searched parameter: one panel
+    assert ax.get_xlabel() == "ae.latent_dim"
+    (dots,) = ax.collections
+    # The two finished trials (latent 2 and 4, AUC 7.5 each), not the running one.
+    assert sorted(map(tuple, dots.get_offsets().tolist())) == [(2.0, 7.5), (4.0, 7.5)]
+    (line,) = ax.get_lines()
+    assert list(line.get_ydata()) == [1.25, 1.25]  # the baseline's AUC over 8 episodes
+    assert not report._slice_plot(spec, [], baseline, 0.01, sweep / "none.png")
 
 
 def test_importances_only_when_they_say_something() -> None:
