@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -26,6 +27,28 @@ class UsageError(Exception):
 def _fail(code: int, message: str) -> NoReturn:
     print(f"aesweep: error: {message}", file=sys.stderr)
     raise SystemExit(code)
+
+
+_SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
+
+
+def local_path(value: str, what: str) -> Path:
+    """A local (or NFS-mounted) path; ``file://`` is taken off, other schemes refused.
+
+    ``s3://`` and ``gs://`` are not written through yet: taken as folder names they would
+    put a sweep in ``./s3:/...`` on one machine's disk while the user believes it is in
+    the object store.
+    """
+    match = _SCHEME.match(value)
+    if match is None:
+        return Path(value)
+    scheme = match.group(1).lower()
+    if scheme == "file":
+        return Path(value[len("file://") :] or "/")
+    raise UsageError(
+        f"{what} {value}: {scheme}:// storage is not supported yet; give a local or "
+        "NFS-mounted folder (every node of a cluster must see it)"
+    )
 
 
 def check_writable_dir(path: Path, flag: str) -> None:
@@ -142,7 +165,7 @@ def summary_table(result: dict[str, Any]) -> str:
 
 def cmd_trial(args: argparse.Namespace) -> int:
     config = _trial_config(args)
-    out = Path(args.out)
+    out = local_path(args.out, "--out")
     result_path = out / "result.json"
     if result_path.exists() and not args.force:
         raise UsageError(f"--out {out}: {result_path} exists; pass --force to overwrite it")
@@ -192,7 +215,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _experiment_dir(path: str) -> Path:
-    exp_dir = Path(path)
+    exp_dir = local_path(path, "sweep folder")
     if not exp_dir.exists():
         raise UsageError(f"{exp_dir}: no such folder; give DIR/NAME of a sweep")
     if not exp_dir.is_dir():
@@ -272,7 +295,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if search:
         data["search"] = search
     spec = sweep_spec_from_dict(data, Path(args.space).stem)
-    storage = Path(args.storage_path).absolute()
+    storage = local_path(args.storage_path, "--storage-path").absolute()
     check_writable_dir(storage, "--storage-path")
     exp_dir = storage / spec.name
     if (exp_dir / "spec.yaml").exists():
@@ -416,7 +439,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.out:
         from aesweep.jsonio import write_text_atomic
 
-        write_text_atomic(Path(args.out), text)
+        write_text_atomic(local_path(args.out, "--out"), text)
         print(f"wrote {len(configs)} config(s) to {args.out}")
     else:
         sys.stdout.write(text)
@@ -425,7 +448,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment)
-    out = Path(args.out) if args.out else exp_dir / "report"
+    out = local_path(args.out, "--out") if args.out else exp_dir / "report"
     check_writable_dir(out, "--out")
     from aesweep.report import build_report
 

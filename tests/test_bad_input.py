@@ -417,3 +417,30 @@ def test_every_exception_survives_pickling() -> None:
         copy = pickle.loads(pickle.dumps(err))
         assert type(copy) is cls and str(copy) == str(err), cls
         assert vars(copy) == vars(err), cls
+
+
+@pytest.mark.parametrize("scheme", ["s3", "gs", "S3", "hdfs"])
+def test_object_store_paths_are_refused_not_taken_as_folder_names(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    scheme: str,
+) -> None:
+    monkeypatch.chdir(tmp_path)  # where a path taken as a folder name would land
+    url = f"{scheme}://bucket/res"
+    smoke = str(REPO / "search_spaces" / "smoke.yaml")
+    trial = str(REPO / "configs" / "tiny.yaml")
+    message = f"{scheme.lower()}:// storage is not supported yet"
+    commands = [
+        ["run", smoke, "--storage-path", url],
+        ["trial", trial, "--out", url],
+        *[[command, f"{url}/smoke"] for command in ("status", "export", "report", "resume")],
+        ["confirm", f"{url}/smoke"],
+    ]
+    assert_refused(commands, message, capsys)
+    assert list(tmp_path.iterdir()) == []  # no ./s3:/bucket/res
+
+
+def test_file_urls_are_local_paths(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "no" / "such"
+    assert_refused([["status", f"file://{missing}"]], f"{missing}: no such folder", capsys)
