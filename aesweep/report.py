@@ -22,6 +22,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from aesweep import results
+from aesweep.jsonio import json_safe, write_json_atomic
 from aesweep.metrics import (
     BOUND_NOTES,
     aggregate,
@@ -279,6 +280,61 @@ def _slice_plot(
     return True
 
 
+def _per_seed_record(result: dict[str, Any]) -> dict[str, Any]:
+    """What a finished arm's result holds per seed, small enough to commit."""
+    per_seed = result["per_seed"]
+    record: dict[str, Any] = {
+        "seeds": result["seeds"],
+        "returns": [[round(float(x), 1) for x in r] for r in per_seed["returns"]],
+        "episode_steps": per_seed["episode_steps"],
+        **{m: per_seed[m] for m in ("episodes_to_threshold", "auc", "final_return")},
+        "wall_s": result.get("timing", {}).get("wall_s"),
+    }
+    ae = result.get("ae")
+    if ae and "best_step" in ae:
+        at_best = [e.index(b) for e, b in zip(ae["eval_steps"], ae["best_step"], strict=True)]
+
+        def best(curve: str) -> list[float] | None:
+            if curve not in ae:  # older results record only the total
+                return None
+            return [c[i] for c, i in zip(ae[curve], at_best, strict=True)]
+
+        record["ae"] = {
+            "best_step": ae["best_step"],
+            "steps": ae["steps"],
+            "val_loss": best("val_loss"),
+            "val_reconstruction": best("val_reconstruction"),
+            "val_contractive": best("val_contractive"),
+        }
+    return record
+
+
+def _trial_data(
+    summary: dict[str, Any],
+    full: dict[str, dict[str, Any]],
+    baselines: dict[int, dict[str, Any] | None],
+) -> dict[str, Any]:
+    """Every trial's parameters, outcome and (when finished) per-seed returns, and the
+    baselines': the data behind the report, without checkpoints."""
+    trials = []
+    for t in summary["trials"]:
+        row = {
+            k: t.get(k)
+            for k in ("trial_id", "scenario", "params", "status", "episodes", "finished_budget")
+        }
+        row["metrics"] = t.get("metrics")
+        if t["trial_id"] in full:
+            row["per_seed"] = _per_seed_record(full[t["trial_id"]])
+        trials.append(row)
+    return {
+        "name": summary["name"],
+        "trials": trials,
+        "baselines": {
+            str(index): _per_seed_record(b) for index, b in baselines.items() if b is not None
+        },
+    }
+
+
 def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     """Write PNG plots and report.md into ``out_dir``; return the report's path."""
     spec = results.load_experiment_spec(exp_dir)
@@ -330,6 +386,7 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     if confirmation is not None:
         text += "\n" + _confirmed_markdown(confirmation)
     report.write_text(text)
+    write_json_atomic(out_dir / "trials.json", json_safe(_trial_data(summary, full, baselines)))
     return report
 
 

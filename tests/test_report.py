@@ -52,7 +52,13 @@ def _result(config: TrialConfig, returns: list[list[float]]) -> dict[str, Any]:
     ae = None
     if config.arm == "ae":
         curve = [[1.0, 0.5, 0.25], [1.0, 0.5, 0.25]]
-        ae = {"eval_steps": [[0, 10, 20]] * 2, "train_loss": curve, "val_loss": curve}
+        ae = {
+            "eval_steps": [[0, 10, 20]] * 2,
+            "train_loss": curve,
+            "val_loss": curve,
+            "best_step": [20, 20],
+            "steps": [20, 20],
+        }
     timing = {"wall_s": 1.0, "ae_wall_s": 0.5, "env_steps": 1600, "agent_steps_per_s": 1600.0}
     result = {"config": config.to_dict(), "arm": config.arm, "seeds": config.seed_list}
     return {**result, **scored, "ae": ae, "timing": timing}
@@ -297,6 +303,14 @@ def test_report_table_and_plots_without_warnings(sweep: Path, tmp_path: Path) ->
     names = {p.name for p in out.glob("*.png")}
     assert {"returns_scenario0.png", "losses_scenario0.png", "autoencoder_loss.png"} <= names
     assert "slices_scenario0.png" in names
+    # The data behind it: per-seed returns of every finished trial and of the baseline.
+    data = json.loads((out / "trials.json").read_text())
+    by_id = {t["trial_id"]: t for t in data["trials"]}
+    assert by_id["a1"]["per_seed"]["returns"] == TRIALS["a1"]["returns"]
+    assert by_id["a1"]["params"] == {"ae.latent_dim": 2}
+    assert by_id["a1"]["per_seed"]["ae"]["val_loss"] == [0.25, 0.25]  # at the best step
+    assert "per_seed" not in by_id["c3"] and by_id["c3"]["status"] == "RUNNING"
+    assert data["baselines"]["0"]["returns"] == BASE_RETURNS
     # Two trials with the same objective value: importances would be equal, so none.
     assert "optuna_history_scenario0.png" in names
     assert "optuna_importance_scenario0.png" not in names
