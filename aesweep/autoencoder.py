@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from aesweep.config import AEConfig
+from aesweep.config import JACOBIAN_CHUNK, AEConfig
 from aesweep.env import observation_bounds
 from aesweep.nets import (
     Layers,
@@ -141,11 +141,19 @@ class Autoencoder:
     def loss_terms(
         self, layers: Layers, clean: torch.Tensor, noisy: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The two terms apart, (K,) each: reconstruction error and mean ‖J‖²_F (unweighted)."""
-        n = len(self.encoder.sizes) * 2 - 2
-        with torch.no_grad():  # the masks carry no gradient
-            _, masks = StackedMLP.forward_with_masks(layers[:n], clean)
-        contractive = jacobian_sq_norm(layers[:n], masks).mean(-1)
+        """The two terms apart, (K,) each: reconstruction error and mean ‖J‖²_F (unweighted).
+
+        The Jacobian chain is (K, samples × min(in, latent), hidden): over a large
+        validation set it is built JACOBIAN_CHUNK samples at a time.
+        """
+        enc = layers[: len(self.encoder.sizes) * 2 - 2]
+        per_sample = []
+        for start in range(0, clean.shape[1], JACOBIAN_CHUNK):
+            part = clean[:, start : start + JACOBIAN_CHUNK]
+            with torch.no_grad():  # the masks carry no gradient
+                _, masks = StackedMLP.forward_with_masks(enc, part)
+            per_sample.append(jacobian_sq_norm(enc, masks))
+        contractive = (per_sample[0] if len(per_sample) == 1 else torch.cat(per_sample, 1)).mean(-1)
         return self.reconstruction(layers, clean, noisy), contractive
 
 

@@ -102,6 +102,7 @@ def _rules(*rules: Rule) -> dict[str, tuple[Rule, ...]]:
 # (10-100x the defaults) yet small enough that a typo cannot run for days or fill the
 # machine (24 GiB); sizes that multiply (seeds x buffer x width) meet in check_memory.
 
+JACOBIAN_CHUNK = 1024  # samples per AE Jacobian chain (the default validation set is one)
 MAX_SEED = 2**32 - 1  # the trial seed
 MAX_SEEDS = 64  # K agents batched in one process; more seeds: run more trials
 MAX_LATENT = 1024  # the paper uses 2-12; the state has 8 dimensions
@@ -424,12 +425,20 @@ def memory_parts(config: TrialConfig) -> dict[str, tuple[int, str, str]]:
             "ae.hidden_dim",
             "seeds × ae.hidden_dim²",
         )
-        chain = min(obs, latent) if ae.contractive_lambda > 0 else 0  # the Jacobian's rows
-        parts["an AE batch"] = (  # activations and Jacobian; the validation set is one batch
-            k * max(ae.batch_size, ae.validation_size) * ae.hidden_dim * (4 * chain + 8) * f32,
+        # The Jacobian's rows per sample: in training only when λ > 0, but the validation
+        # loss records ‖J‖² always, JACOBIAN_CHUNK samples at a time.
+        chain = min(obs, latent)
+        trained = ae.batch_size if ae.contractive_lambda > 0 else 0
+        jacobian_batch = max(trained, min(ae.validation_size, JACOBIAN_CHUNK))
+        parts["an AE batch"] = (  # activations (the validation set is one batch) and Jacobian
+            k
+            * ae.hidden_dim
+            * f32
+            * (8 * max(ae.batch_size, ae.validation_size) + 4 * chain * jacobian_batch),
             batch_key,
-            f"seeds × max(ae.batch_size, ae.validation_size) × ae.hidden_dim × "
-            f"(4 × min({obs}, ae.latent_dim) + 8) × 4 bytes",
+            f"seeds × ae.hidden_dim × (8 × max(ae.batch_size, ae.validation_size) + "
+            f"4 × min({obs}, ae.latent_dim) × max(ae.batch_size if λ > 0, {JACOBIAN_CHUNK})) "
+            "× 4 bytes",
         )
     return parts
 

@@ -18,6 +18,7 @@ BASELINE_MODULES = (
     "env",
     "nets",
     "dqn",
+    "learner",
     "seeding",
     "metrics",
     "pipeline",

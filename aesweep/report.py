@@ -243,15 +243,19 @@ def _slice_plot(
     if not params or not points:
         return False
     budgets = sorted({int(t["episodes"]) for t, _ in points})
-    colour = {n: f"C{i % 10}" for i, n in enumerate(budgets)}
+    palette = plt.get_cmap("viridis", len(budgets)) if len(budgets) > 10 else None
+    colour = {n: palette(i) if palette else f"C{i}" for i, n in enumerate(budgets)}
     levels = _baseline_levels(metric, baseline, budgets)
     columns = min(len(params), 2)
     rows = -(-len(params) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(6 * columns, 3.6 * rows), squeeze=False)
     for ax, param in zip(axes.flat, params, strict=False):
-        values = [t["params"].get(param.path) for t, _ in points]
+        # A trial without this parameter (a space edited after the sweep) is left out.
+        shown = [(t, y) for t, y in points if t["params"].get(param.path) is not None]
+        values = [t["params"][param.path] for t, _ in shown]
         if param.type in ("choice", "grid"):
             names = [str(v) for v in param.values]
+            names += sorted({str(v) for v in values} - set(names))
             # Spread the points of one category a little, the same way every time.
             x = [names.index(str(v)) + 0.25 * ((i * 0.618) % 1 - 0.5) for i, v in enumerate(values)]
             ax.set_xticks(range(len(names)), names)
@@ -259,9 +263,8 @@ def _slice_plot(
             x = [float(v) for v in values]
             if param.log:
                 ax.set_xscale("log")
-        ax.scatter(
-            x, [y for _, y in points], s=18, c=[colour[int(t["episodes"])] for t, _ in points]
-        )
+        dots = [colour[int(t["episodes"])] for t, _ in shown]
+        ax.scatter(x, [y for _, y in shown], s=18, c=dots)
         for n, level in levels.items():
             ax.axhline(level, color=colour.get(n, "black"), linestyle="--", linewidth=1)
         ax.set_xlabel(param.path)

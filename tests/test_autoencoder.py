@@ -147,3 +147,18 @@ def test_the_hand_written_gradient_is_autograds(
         assert torch.equal(loss, expected.detach())
         for ours, theirs in zip(grads, expected_grads, strict=True):
             torch.testing.assert_close(ours, theirs, rtol=0, atol=0)
+
+
+def test_a_large_validation_set_gets_its_jacobian_in_chunks() -> None:
+    from aesweep.config import JACOBIAN_CHUNK
+
+    model = Autoencoder(8, 16, 3)
+    layers = model.encoder.init([torch.Generator().manual_seed(s) for s in range(2)])
+    layers += model.decoder.init([torch.Generator().manual_seed(s + 9) for s in range(2)])
+    n = 2 * JACOBIAN_CHUNK + 37  # three chunks, the last one short
+    clean = torch.randn(2, n, 8, generator=torch.Generator().manual_seed(3))
+    recon, contractive = model.loss_terms(layers, clean, clean)
+    enc = layers[:6]
+    whole = jacobian_sq_norm(enc, StackedMLP.forward_with_masks(enc, clean)[1]).mean(-1)
+    torch.testing.assert_close(contractive, whole, rtol=1e-6, atol=0)
+    torch.testing.assert_close(recon, model.reconstruction(layers, clean, clean))

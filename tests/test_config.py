@@ -217,7 +217,8 @@ def test_a_trial_that_would_not_fit_in_memory(data: dict[str, object], message: 
 
 
 def test_contractive_term_counts_only_when_on() -> None:
-    """The Jacobian of a big AE batch is the largest part; without λ it is not computed."""
+    """The Jacobian of a big AE batch is the largest part; without λ only validation
+    computes it, JACOBIAN_CHUNK samples at a time."""
     ae = {"batch_size": 16_384, "hidden_dim": 2048}
     with pytest.raises(ConfigError, match=r"ae\.batch_size: a trial would need"):
         TrialConfig.from_dict({"seeds": 8, "ae": ae})
