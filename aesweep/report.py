@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from aesweep import results
-from aesweep.jsonio import json_safe, write_json_atomic
+from aesweep.jsonio import json_safe, write_text_atomic
 from aesweep.metrics import (
     BOUND_NOTES,
     aggregate,
@@ -389,7 +389,11 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     if confirmation is not None:
         text += "\n" + _confirmed_markdown(confirmation)
     report.write_text(text)
-    write_json_atomic(out_dir / "trials.json", json_safe(_trial_data(summary, full, baselines)))
+    # One line per trial: small enough to commit, still readable with grep.
+    data = json_safe(_trial_data(summary, full, baselines))
+    lines = [json.dumps({k: v for k, v in data.items() if k != "trials"})]
+    lines += [json.dumps(t) for t in data["trials"]]
+    write_text_atomic(out_dir / "trials.jsonl", "\n".join(lines) + "\n")
     return report
 
 

@@ -6,7 +6,9 @@
 # never reach the threshold, so episodes to threshold would be a flat objective.
 # The top 3 are then confirmed on 8 fresh seeds x 1000 episodes against a baseline on
 # those seeds: the confirmed figures are the ones to quote.
-# Not run yet: its wall time on 2 cores is still to be measured.
+# Wall time on the project's 2-core machine (2026-12-13): the search 49 minutes (30
+# trials + the baseline, two at a time; ASHA stopped 8 at 150 episodes and 6 at 300).
+# Results: docs/results.md and docs/results/optuna/.
 name: optuna
 seed: 0
 seeds: 4

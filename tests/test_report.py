@@ -304,13 +304,13 @@ def test_report_table_and_plots_without_warnings(sweep: Path, tmp_path: Path) ->
     assert {"returns_scenario0.png", "losses_scenario0.png", "autoencoder_loss.png"} <= names
     assert "slices_scenario0.png" in names
     # The data behind it: per-seed returns of every finished trial and of the baseline.
-    data = json.loads((out / "trials.json").read_text())
-    by_id = {t["trial_id"]: t for t in data["trials"]}
+    head, *rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    by_id = {t["trial_id"]: t for t in rows}
     assert by_id["a1"]["per_seed"]["returns"] == TRIALS["a1"]["returns"]
     assert by_id["a1"]["params"] == {"ae.latent_dim": 2}
     assert by_id["a1"]["per_seed"]["ae"]["val_loss"] == [0.25, 0.25]  # at the best step
     assert "per_seed" not in by_id["c3"] and by_id["c3"]["status"] == "RUNNING"
-    assert data["baselines"]["0"]["returns"] == BASE_RETURNS
+    assert head["baselines"]["0"]["returns"] == BASE_RETURNS and len(rows) == 3
     # Two trials with the same objective value: importances would be equal, so none.
     assert "optuna_history_scenario0.png" in names
     assert "optuna_importance_scenario0.png" not in names
