@@ -86,6 +86,27 @@ def raw_env_rate(steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
+RAW_CHILD = """
+import os, sys
+os.sched_setaffinity(0, {int(sys.argv[2])})
+sys.path.insert(0, sys.argv[3])
+from throughput import raw_env_rate
+print(raw_env_rate(int(sys.argv[1])))
+"""
+
+
+def raw_env_rate_fresh(steps: int, cpu: int) -> float:
+    """The raw env rate in a fresh process on ``cpu``: after aesweep has run in a process,
+    the same env loop there measured up to 20 % slower, which would flatter every ratio."""
+    out = subprocess.run(
+        [sys.executable, "-c", RAW_CHILD, str(steps), str(cpu), str(Path(__file__).parent)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def aesweep_rate(k: int, steps: int, arm: str = "baseline", latent: int = 4) -> dict[str, Any]:
     config = TrialConfig.from_dict(
         {
@@ -288,9 +309,12 @@ def main() -> None:
     aesweep_rate(1, 500)  # warm-up: first-use imports and allocations
 
     figures: dict[str, Any] = {"cpu": cpu, "steps_per_agent": args.steps, "busy": busy}
-    figures["raw_env_steps_per_s"] = raw_env_rate(30_000)
+    # The env's own speed drifts on a shared host (seen: ±10 % within an hour), so it
+    # is measured in fresh processes before and after, and ratios use the faster.
+    raw_before = [raw_env_rate_fresh(30_000, cpu) for _ in range(3)]
+    figures["raw_env_steps_per_s"] = max(raw_before)
     raw = figures["raw_env_steps_per_s"]
-    print(f"raw env (LunarLander-v3, random actions): {raw:,.0f} steps/s")
+    print(f"raw env (LunarLander-v3, random actions, best of 3 fresh): {raw:,.0f} steps/s")
     figures["sb3_steps_per_s"] = sb3_rate(args.sb3_steps)
     if figures["sb3_steps_per_s"] is None:
         print("Stable-Baselines3 not installed (pip install -e '.[bench]'): skipped")
@@ -349,6 +373,15 @@ def main() -> None:
             + ", ".join(f"{w:.1f} s" for w in pair["two_trials_wall_s"])
             + ")"
         )
+    raw_after = [raw_env_rate_fresh(30_000, cpu) for _ in range(3)]
+    figures["raw_env_runs"] = {"before": raw_before, "after": raw_after}
+    print(
+        "raw env, fresh processes: before "
+        + ", ".join(f"{r:,.0f}" for r in raw_before)
+        + "; after "
+        + ", ".join(f"{r:,.0f}" for r in raw_after)
+        + f" (ratios above use {raw:,.0f})"
+    )
     figures["peak_rss_mib_k16_latent12"] = peak_rss_mib_k16_latent12()
     rss = figures["peak_rss_mib_k16_latent12"]
     print(f"peak resident memory, K=16 latent 12 trial: {rss:.0f} MiB")
