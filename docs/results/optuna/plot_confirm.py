@@ -1,6 +1,6 @@
 """The confirmation's learning curves: the 3 confirmed configs against the baseline.
 
-    .venv/bin/python docs/results/optuna/plot_confirm.py   # writes confirm_returns.png here
+.venv/bin/python docs/results/optuna/plot_confirm.py   # writes confirm_returns.png here
 """
 
 from __future__ import annotations
