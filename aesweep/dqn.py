@@ -35,7 +35,9 @@ def bound_heap_growth() -> None:
     glibc raises the threshold each time a large block is freed; then the learning
     step's batch-sized blocks come from the heap, which fragments and grows without
     bound: a K = 16 trial measured 1.7 GB after 12,000 lockstep steps and 21 GB after
-    3.2 M agent-steps, against 0.4 GB with the threshold fixed (about 12 % slower).
+    3.2 M agent-steps, against 0.4 GB with the threshold fixed. That cost 12 % while the
+    learning step allocated batch-sized blocks (each one an mmap); the hand-written
+    steps (aesweep.learner, autoencoder.LossAndGrad) allocate nothing in their loops.
     """
     import ctypes
     import sys

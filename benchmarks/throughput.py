@@ -235,24 +235,38 @@ def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [json.loads(out.strip().splitlines()[-1]) for out in outs]
 
 
-def concurrency(steps: int) -> dict[str, Any]:
-    """Trial throughput of two K = 16 trials at once (one per core) against one alone."""
+def concurrency(steps: int, rounds: int = 2) -> dict[str, Any]:
+    """Trial throughput of two K = 16 trials at once (one per core) against one alone.
+
+    Alone and pair alternate (alone, pair, alone, pair, ..., alone) and each pair is
+    compared with the mean of the two alone runs around it: this host's speed drifts
+    by 10-20 % within minutes, which back-to-back runs would read as scaling.
+    """
     config = {
         "seeds": 16,
         "arm": "baseline",
         "budget": {"episodes": 100_000, "max_env_steps": steps},
         "metrics": {"eval_episodes": 0},
     }
-    (alone,) = trial_processes([config])
-    pair = trial_processes([config, config])  # started at the same instant
-    one = alone["timing"]["wall_s"]
-    walls = [t["timing"]["wall_s"] for t in pair]
+
+    def alone() -> float:
+        (trial,) = trial_processes([config])
+        return float(trial["timing"]["wall_s"])
+
+    alones, pairs, ratios = [alone()], [], []
+    for _ in range(rounds):
+        pair = [t["timing"]["wall_s"] for t in trial_processes([config, config])]
+        alones.append(alone())
+        one = (alones[-2] + alones[-1]) / 2
+        pairs.append(pair)
+        # Trials finished per second, two at once (both done at the slower's end) against one.
+        ratios.append(2 * one / max(pair))
     return {
         "steps_per_agent": steps,
-        "one_trial_wall_s": one,
-        "two_trials_wall_s": walls,
-        # Trials finished per second, two at once (both done at the slower's end) against one.
-        "throughput_ratio": 2 * one / max(walls),
+        "one_trial_wall_s": alones,
+        "two_trials_wall_s": pairs,
+        "throughput_ratios": ratios,
+        "throughput_ratio": float(np.median(ratios)),
     }
 
 
@@ -369,8 +383,12 @@ def main() -> None:
         figures["concurrency"] = pair
         print(
             f"two K=16 trials at once: {pair['throughput_ratio']:.2f}x the trial throughput "
-            f"of one (one alone {pair['one_trial_wall_s']:.1f} s; together "
-            + ", ".join(f"{w:.1f} s" for w in pair["two_trials_wall_s"])
+            "of one (median of rounds "
+            + ", ".join(f"{r:.2f}x" for r in pair["throughput_ratios"])
+            + "; alone "
+            + ", ".join(f"{w:.1f} s" for w in pair["one_trial_wall_s"])
+            + "; pairs "
+            + ", ".join("/".join(f"{w:.1f}" for w in p) + " s" for p in pair["two_trials_wall_s"])
             + ")"
         )
     raw_after = [raw_env_rate_fresh(30_000, cpu) for _ in range(3)]
