@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	# The CPU build of torch first, from local disk: a looser requirement is then already met
 	# and pip never pulls the multi-GB CUDA build.
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,envpool]'
 	touch $(STAMP)
 
 # The main job: the smoke sweep (with its paired baseline), then the best config exported.
@@ -39,7 +39,7 @@ lint: install
 	$(BIN)/mypy aesweep
 
 bench: install
-	$(BIN)/pip install -q -e '.[dev,bench]'
+	$(BIN)/pip install -q -e '.[dev,envpool,bench]'
 	$(BIN)/python benchmarks/throughput.py
 
 clean:

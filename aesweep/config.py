@@ -134,6 +134,9 @@ class ScenarioConfig:
 
     env_id: str = field(default="LunarLander-v3", metadata=_rules(known_env_id))
     obs_noise_std: float = field(default=0.01, metadata=_rules(at_least(0.0)))
+    # gymnasium is the reference; envpool (C++, optional) is a faithful port with its own
+    # random generator: same task, other terrain and pushes for a seed (docs/benchmarks.md).
+    backend: Literal["gymnasium", "envpool"] = "gymnasium"
 
 
 @dataclass(frozen=True)
@@ -357,6 +360,12 @@ def _check_cross_fields(instance: Any, path: str) -> None:
                 f"must be <= buffer_size ({instance.buffer_size}), got {instance.batch_size}: "
                 "a batch is drawn from the buffer, so the agent would never learn",
             )
+    if isinstance(instance, ScenarioConfig) and instance.backend == "envpool":
+        from aesweep.env import envpool_problem
+
+        problem = envpool_problem(instance.env_id)
+        if problem is not None:
+            raise ConfigError(_join(path, "backend"), problem)
     if isinstance(instance, TrialConfig):
         window, episodes = instance.metrics.window, instance.budget.episodes
         if window > episodes:

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 
 from aesweep.config import TrialConfig
-from aesweep.env import env_dims, make_env
+from aesweep.env import env_dims, make_envs
 from aesweep.learner import QLearner
 from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views
-from aesweep.seeding import BlockStream, int_seed, resume_reset_seed, stream, torch_generator
+from aesweep.seeding import BlockStream, stream, torch_generator
 
 
 def bound_heap_growth() -> None:
@@ -125,11 +125,8 @@ def train_dqn(
     in_dim = obs_dim + augment.latent_dim
 
     # Environments: each with its own noise stream and reset seed.
-    envs = [make_env(config.scenario, stream(s, "obs_noise")) for s in seeds]
-    first = [
-        env.reset(seed=int_seed(s, "env_reset"))[0] for env, s in zip(envs, seeds, strict=True)
-    ]
-    current = augment(np.stack(first).astype(np.float32))
+    envs = make_envs(config.scenario, seeds, noise="obs_noise", reset="env_reset")
+    current = augment(envs.reset_all())
 
     # Networks: online and target Q, one Adam over the stacked parameters.
     qnet = StackedMLP((in_dim, *dqn.hidden_sizes, n_actions))
@@ -139,14 +136,15 @@ def train_dqn(
     online_rows = numpy_views(online)  # for acting, one row per agent
 
     # Replay: one row per transition, [s, a, r, terminated, s'], for every agent at once.
-    # Every active agent adds one row per step, so all active agents share `size` and `pos`.
+    # Each active agent adds one row per step (but on EnvPool's reset steps), at its `pos`.
     width = 2 * in_dim + 3
     # Touched up front (fill_), so a trial that fits in memory at its start fits to its end.
     replay = torch.empty(k_agents, dqn.buffer_size, width).fill_(0.0)
     replay_flat = replay.view(-1, width)  # gathers use index_select on this
     replay_rows = replay.numpy()  # the same memory; one row per agent is written per step
     agent_offsets = (torch.arange(k_agents) * dqn.buffer_size).unsqueeze(1)
-    size = pos = 0
+    size = np.zeros(k_agents, dtype=np.int64)
+    pos = np.zeros(k_agents, dtype=np.int64)
     explore = BlockStream([stream(s, "exploration") for s in seeds], per_draw=2)
     replay_draws = BlockStream([stream(s, "replay") for s in seeds], dqn.batch_size, block=256)
     learner = QLearner(
@@ -174,9 +172,9 @@ def train_dqn(
             "online": detached(online),
             "target": detached(target),
             "adam": adam.state_dict(),
-            "replay": replay[:, :size].clone(),
-            "size": size,
-            "pos": pos,
+            "replay": replay[:, : int(size.max())].clone(),
+            "size": size.tolist(),
+            "pos": pos.tolist(),
             "step": step,
             "eps": eps.tolist(),
             "active": list(active),
@@ -197,8 +195,11 @@ def train_dqn(
             for dst, src in zip(online + target, resume["online"] + resume["target"], strict=True):
                 dst.copy_(src)
         adam.load_state_dict(resume["adam"])
-        size, pos, step = int(resume["size"]), int(resume["pos"]), int(resume["step"])
-        replay[:, :size] = resume["replay"]
+        # (An int: a checkpoint from before sizes were per agent.)
+        size = np.broadcast_to(np.asarray(resume["size"], dtype=np.int64), k_agents).copy()
+        pos = np.broadcast_to(np.asarray(resume["pos"], dtype=np.int64), k_agents).copy()
+        step = int(resume["step"])
+        replay[:, : resume["replay"].shape[1]] = resume["replay"]
         eps = np.asarray(resume["eps"], dtype=np.float64)
         active = [int(k) for k in resume["active"]]
         active_mask[:] = False
@@ -220,11 +221,9 @@ def train_dqn(
         )
         explore.load_state_dict(resume["explore"])
         replay_draws.load_state_dict(resume["replay_draws"])
-        restart = [
-            envs[k].reset(seed=resume_reset_seed(seeds[k], len(returns[k])))[0] for k in active
-        ]
         if active:
-            current[active] = augment(np.stack(restart).astype(np.float32), active)
+            restart = envs.restart(active, [len(returns[k]) for k in active])
+            current[active] = augment(restart, active)
         next_checkpoint = min(len(r) for r in returns) + (checkpoint_every or 0)
     start = time.perf_counter()
     checkpoint_due = False
@@ -232,7 +231,8 @@ def train_dqn(
     def learn() -> None:
         # A minibatch per agent from its own rows; then the TD step (aesweep.learner):
         # per-agent mean squared TD error, Adam, soft target update.
-        rows = torch.from_numpy((replay_draws.next() * size).astype(np.int64)) + agent_offsets
+        draws = replay_draws.next() * size[:, None]
+        rows = torch.from_numpy(draws.astype(np.int64)) + agent_offsets
         td = learner.step(rows, None if len(active) == k_agents else active_mask)
         loss_sum.add_(td)
         loss_count[active] += 1
@@ -250,21 +250,14 @@ def train_dqn(
         next_obs = np.zeros((k_agents, obs_dim), dtype=np.float32)
         scalars = np.zeros((k_agents, 3), dtype=np.float32)  # action, reward, terminated
         scalars[:, 0] = actions
-        ended = []
-        action_ints = actions.tolist()  # Python ints: what env.step checks fastest
-        for k in active:
-            obs, reward, terminated, truncated, _ = envs[k].step(action_ints[k])
-            next_obs[k] = obs
-            scalars[k, 1] = reward
-            scalars[k, 2] = terminated
-            if terminated or truncated:
-                ended.append(k)
+        ended, fresh = envs.step(actions, active, next_obs, scalars[:, 1], scalars[:, 2])
         following = augment(next_obs)
         row = np.concatenate([current, scalars, following], axis=1)
-        stepped = slice(None) if len(active) == k_agents else active
-        replay_rows[stepped, pos] = row[stepped]
-        pos = (pos + 1) % dqn.buffer_size
-        size = min(size + 1, dqn.buffer_size)
+        # Agents whose row is a reset observation (EnvPool) store no transition.
+        stepped = [k for k in active if k not in fresh] if fresh else active
+        replay_rows[stepped, pos[stepped]] = row[stepped]
+        pos[stepped] = (pos[stepped] + 1) % dqn.buffer_size
+        size[stepped] = np.minimum(size[stepped] + 1, dqn.buffer_size)
         ep_return[stepped] += scalars[stepped, 1]
         ep_steps[stepped] += 1
         step += 1
@@ -296,10 +289,10 @@ def train_dqn(
                     active.remove(k)
                     active_mask[k] = False
                 else:
-                    next_obs[k] = envs[k].reset()[0]
                     resets.append(k)
-            if resets:
-                current[resets] = augment(next_obs[resets], resets)
+            restarted = envs.reset(resets) if resets else None
+            if restarted is not None:  # else the next step resets them (EnvPool)
+                current[resets] = augment(restarted, resets)
             snapshot_progress = Progress(
                 [len(r) for r in returns],
                 sum(env_steps) + int(ep_steps.sum()),
@@ -323,7 +316,7 @@ def train_dqn(
             active = []
             break
 
-        if step % dqn.learn_every == 0 and size >= dqn.batch_size and active:
+        if step % dqn.learn_every == 0 and active and size[active].min() >= dqn.batch_size:
             learn()
         # After this step's learning update, so a resume from it loses no update.
         if checkpoint_due:
@@ -334,8 +327,7 @@ def train_dqn(
 
     eval_start = time.perf_counter()
     eval_returns = evaluate_greedy(config, online, augment)
-    for env in envs:
-        env.close()
+    envs.close()
     return DQNRun(
         returns=returns,
         episode_steps=episode_steps,
@@ -356,26 +348,30 @@ def evaluate_greedy(config: TrialConfig, q_layers: Layers, augment: _Augment) ->
     seeds = config.seed_list
     if n_episodes == 0:
         return [[] for _ in seeds]
-    envs = [make_env(config.scenario, stream(s, "eval_noise")) for s in seeds]
-    first = [env.reset(seed=int_seed(s, "eval_env"))[0] for env, s in zip(envs, seeds, strict=True)]
-    obs = np.stack(first).astype(np.float32)
+    envs = make_envs(config.scenario, seeds, noise="eval_noise", reset="eval_env")
+    obs = envs.reset_all()
     q_rows = numpy_views(q_layers)
     returns: list[list[float]] = [[] for _ in seeds]
     ep_return = np.zeros(len(seeds))
+    rewards = np.zeros(len(seeds))  # float64: returns sum the env's own rewards
+    terminated = np.zeros(len(seeds), dtype=np.float32)
     active = list(range(len(seeds)))
     while active:
         actions = StackedMLP.forward_rows(q_rows, augment(obs)).argmax(-1)
-        for k in list(active):
-            o, reward, terminated, truncated, _ = envs[k].step(int(actions[k]))
-            ep_return[k] += float(reward)
-            obs[k] = o
-            if terminated or truncated:
-                returns[k].append(float(ep_return[k]))
-                ep_return[k] = 0.0
-                if len(returns[k]) >= n_episodes:
-                    active.remove(k)
-                else:
-                    obs[k] = envs[k].reset()[0]
-    for env in envs:
-        env.close()
+        ended, fresh = envs.step(actions, active, obs, rewards, terminated)
+        for k in active:
+            if k not in fresh:
+                ep_return[k] += float(rewards[k])
+        resets = []
+        for k in ended:
+            returns[k].append(float(ep_return[k]))
+            ep_return[k] = 0.0
+            if len(returns[k]) >= n_episodes:
+                active.remove(k)
+            else:
+                resets.append(k)
+        restarted = envs.reset(resets) if resets else None
+        if restarted is not None:
+            obs[resets] = restarted
+    envs.close()
     return returns

@@ -1,13 +1,20 @@
-"""Environments: a gymnasium task whose observations carry Gaussian noise (σ_env)."""
+"""Environments: a gymnasium task whose observations carry Gaussian noise (σ_env).
+
+Training steps K environments in lockstep through one of two backends with one interface
+(:func:`make_envs`): ``gymnasium`` (the reference, K Python environments) or ``envpool``
+(optional: EnvPool's C++ port of the same task, K environments in one call).
+"""
 
 from __future__ import annotations
 
+import importlib.util
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from aesweep.config import ScenarioConfig
+from aesweep.seeding import int_seed, resume_reset_seed, stream
 
 NOISE_BLOCK = 1024
 
@@ -102,3 +109,198 @@ def env_dims(env_id: str) -> tuple[int, int]:
     if not isinstance(act_space, gym.spaces.Discrete):
         raise ValueError(f"{env_id}: DQN needs a Discrete action space")
     return int(obs_space.shape[0]), int(act_space.n)
+
+
+# ---------------------------------------------------------------------------
+# K environments in lockstep: the two backends.
+
+# Checked against gymnasium's by the baseline's episodes to threshold (docs/benchmarks.md).
+ENVPOOL_ENV_IDS = ("LunarLander-v3",)
+
+
+def envpool_problem(env_id: str) -> str | None:
+    """Why ``backend: envpool`` cannot run ``env_id`` here, or None when it can."""
+    if env_id not in ENVPOOL_ENV_IDS:
+        return (
+            f"envpool is checked for {', '.join(ENVPOOL_ENV_IDS)} only, not {env_id!r}; "
+            "use backend: gymnasium"
+        )
+    if importlib.util.find_spec("envpool") is None:
+        return "envpool is not installed: pip install 'aesweep[envpool]', or use gymnasium"
+    return None
+
+
+class GymnasiumEnvs:
+    """K gymnasium environments (with :class:`GaussianObservationNoise`), one after another.
+
+    Agent k's noise comes from ``stream(seeds[k], noise)``; its first reset is seeded by
+    ``int_seed(seeds[k], reset)``. A reset returns the new observation at once.
+    """
+
+    def __init__(self, scenario: ScenarioConfig, seeds: list[int], noise: str, reset: str):
+        self.envs = [make_env(scenario, stream(s, noise)) for s in seeds]
+        self.seeds, self.reset_name = seeds, reset
+
+    def reset_all(self) -> np.ndarray:
+        first = [
+            env.reset(seed=int_seed(s, self.reset_name))[0]
+            for env, s in zip(self.envs, self.seeds, strict=True)
+        ]
+        return np.stack(first).astype(np.float32)
+
+    def step(
+        self,
+        actions: np.ndarray,
+        active: list[int],
+        next_obs: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+    ) -> tuple[list[int], list[int]]:
+        """Step the ``active`` agents, writing their rows of the three arrays.
+
+        Returns (agents whose episode ended, agents whose row is a reset observation and
+        no transition): the second is always empty here.
+        """
+        ended = []
+        action_ints = actions.tolist()  # Python ints: what env.step checks fastest
+        for k in active:
+            obs, reward, term, truncated, _ = self.envs[k].step(action_ints[k])
+            next_obs[k] = obs
+            rewards[k] = reward
+            terminated[k] = term
+            if term or truncated:
+                ended.append(k)
+        return ended, []
+
+    def reset(self, agents: list[int]) -> np.ndarray | None:
+        """Reset the agents' environments; their new observations (n, obs_dim)."""
+        return np.stack([self.envs[k].reset()[0] for k in agents]).astype(np.float32)
+
+    def restart(self, agents: list[int], episodes: list[int]) -> np.ndarray:
+        """Resets seeded by (seed, episodes done): how a resumed trial starts again."""
+        restart = [
+            self.envs[k].reset(seed=resume_reset_seed(self.seeds[k], n))[0]
+            for k, n in zip(agents, episodes, strict=True)
+        ]
+        return np.stack(restart).astype(np.float32)
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+class NoiseRows:
+    """σ_env noise for K agents stepped in lockstep, from each agent's own stream.
+
+    Every call takes the next row of every agent's block, used or not (a retired agent's
+    rows go unused), so agent k's j-th pool step gets row j of its own stream whatever
+    the other agents do, and a call costs one slice.
+    """
+
+    def __init__(self, std: float, generators: list[np.random.Generator], obs_dim: int):
+        self.std, self.obs_dim = float(std), obs_dim
+        self.generators = generators
+        self.entropy = [int(g.integers(2**63)) for g in generators]
+        self.blocks = np.zeros((len(generators), NOISE_BLOCK, obs_dim), np.float32)
+        self.cursor = NOISE_BLOCK
+
+    def reseed(self, seeds: list[int]) -> None:
+        """New streams from (each agent's entropy, its seed), as a seeded reset does."""
+        self.generators = [
+            np.random.default_rng([e, s]) for e, s in zip(self.entropy, seeds, strict=True)
+        ]
+        self.cursor = NOISE_BLOCK
+
+    def next(self) -> np.ndarray:
+        """The next noise row of every agent, (K, obs_dim)."""
+        if self.cursor == NOISE_BLOCK:
+            for k, gen in enumerate(self.generators):
+                self.blocks[k] = gen.normal(0.0, self.std, (NOISE_BLOCK, self.obs_dim))
+            self.cursor = 0
+        self.cursor += 1
+        return self.blocks[:, self.cursor - 1]
+
+
+class EnvPoolEnvs:
+    """K EnvPool environments stepped in one call (synchronous, one thread).
+
+    EnvPool seeds environment i with ``base + i`` from one base seed, drawn from agent 0's
+    ``reset`` stream; each agent's noise still comes from its own ``noise`` stream. An
+    episode that ends is reset by the environment's *next* step, whose action is ignored
+    and whose row is the reset observation, not a transition: ``step`` reports those
+    agents apart, so they enter no replay and count no env step.
+    """
+
+    def __init__(self, scenario: ScenarioConfig, seeds: list[int], noise: str, reset: str):
+        import envpool
+
+        self._make = lambda seed: envpool.make(
+            scenario.env_id,
+            env_type="gymnasium",
+            num_envs=len(seeds),
+            batch_size=len(seeds),
+            num_threads=1,
+            seed=seed,
+        )
+        self.seeds, self.reset_name = seeds, reset
+        self.k = len(seeds)
+        self.pool = self._make(self._base(int_seed(seeds[0], reset)))
+        obs_dim = int(self.pool.observation_space.shape[0])
+        self.noise = NoiseRows(scenario.obs_noise_std, [stream(s, noise) for s in seeds], obs_dim)
+        self.all_agents = np.arange(self.k, dtype=np.int32)
+
+    def _base(self, seed: int) -> int:
+        return seed % (2**31 - 1 - self.k)  # EnvPool takes int32 seeds and adds i
+
+    def _noisy(self, obs: np.ndarray, agents: np.ndarray) -> np.ndarray:
+        noise = self.noise.next()  # drawn for every agent at every pool call
+        return obs if self.noise.std == 0.0 else obs + noise[agents]
+
+    def reset_all(self) -> np.ndarray:
+        obs, info = self.pool.reset()
+        agents = info["env_id"]
+        out = np.empty_like(obs)
+        out[agents] = self._noisy(obs, agents)
+        return out
+
+    def step(
+        self,
+        actions: np.ndarray,
+        active: list[int],
+        next_obs: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+    ) -> tuple[list[int], list[int]]:
+        ids = self.all_agents if len(active) == self.k else np.asarray(active, np.int32)
+        obs, reward, term, truncated, info = self.pool.step(actions[ids].astype(np.int32), ids)
+        agents = info["env_id"]
+        next_obs[agents] = self._noisy(obs, agents)
+        rewards[agents] = reward
+        terminated[agents] = term
+        fresh = info["elapsed_step"] == 0  # EnvPool's reset step after an episode ended
+        ended = agents[(term | truncated) & ~fresh]
+        return ended.tolist(), agents[fresh].tolist()
+
+    def reset(self, agents: list[int]) -> np.ndarray | None:
+        return None  # EnvPool resets them on their next step
+
+    def restart(self, agents: list[int], episodes: list[int]) -> np.ndarray:
+        """A new pool seeded by (agent 0's seed, episodes done by all): EnvPool cannot
+        reseed one environment, so a resumed trial restarts every environment."""
+        self.pool.close()
+        self.pool = self._make(self._base(resume_reset_seed(self.seeds[0], sum(episodes))))
+        done = dict(zip(agents, episodes, strict=True))
+        self.noise.reseed([resume_reset_seed(s, done.get(k, 0)) for k, s in enumerate(self.seeds)])
+        return self.reset_all()[agents]
+
+    def close(self) -> None:
+        self.pool.close()
+
+
+def make_envs(
+    scenario: ScenarioConfig, seeds: list[int], noise: str, reset: str
+) -> GymnasiumEnvs | EnvPoolEnvs:
+    """The K agents' environments on the scenario's backend (see the two classes)."""
+    if scenario.backend == "envpool":
+        return EnvPoolEnvs(scenario, seeds, noise, reset)
+    return GymnasiumEnvs(scenario, seeds, noise, reset)

@@ -27,7 +27,7 @@ BASELINE_MODULES = (
 )
 # A trial's result depends on these too.
 TRIAL_MODULES = (*BASELINE_MODULES, "autoencoder")
-LIBRARIES = ("torch", "numpy", "scipy", "gymnasium", "box2d")
+LIBRARIES = ("torch", "numpy", "scipy", "gymnasium", "box2d", "envpool")
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 

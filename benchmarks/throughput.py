@@ -107,11 +107,31 @@ def raw_env_rate_fresh(steps: int, cpu: int) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def aesweep_rate(k: int, steps: int, arm: str = "baseline", latent: int = 4) -> dict[str, Any]:
+def raw_envpool_rate(steps: int, k: int = 16) -> float | None:
+    """EnvPool's LunarLander-v3, K environments stepped in one call, random actions."""
+    try:
+        import envpool
+    except ImportError:
+        return None
+    pool = envpool.make(
+        "LunarLander-v3", env_type="gymnasium", num_envs=k, batch_size=k, num_threads=1, seed=0
+    )
+    pool.reset()
+    actions = np.random.default_rng(0).integers(0, 4, (steps // k, k)).astype(np.int32)
+    start = time.perf_counter()
+    for a in actions:
+        pool.step(a)
+    return actions.size / (time.perf_counter() - start)
+
+
+def aesweep_rate(
+    k: int, steps: int, arm: str = "baseline", latent: int = 4, backend: str = "gymnasium"
+) -> dict[str, Any]:
     config = TrialConfig.from_dict(
         {
             "seeds": k,
             "arm": arm,
+            "scenario": {"backend": backend},
             "ae": {"latent_dim": latent, "max_steps": 300},
             "budget": {"episodes": 100_000, "max_env_steps": steps},
             "metrics": {"eval_episodes": 0},
@@ -121,7 +141,8 @@ def aesweep_rate(k: int, steps: int, arm: str = "baseline", latent: int = 4) -> 
     if arm == "ae":
         encoder = pretrain(config.ae, "LunarLander-v3", 8, config.seed_list).encoder
     run = train_dqn(config, encoder)
-    return {"k": k, "arm": arm, "agent_steps_per_s": sum(run.env_steps) / run.wall_s}
+    rate = sum(run.env_steps) / run.wall_s
+    return {"k": k, "arm": arm, "backend": backend, "agent_steps_per_s": rate}
 
 
 def whole_trial_rate(k: int = 16, episodes: int = 400) -> dict[str, Any]:
@@ -311,6 +332,15 @@ def main() -> None:
         action="store_true",
         help="also two K=16 trials at once against one (needs 2 idle cores)",
     )
+    parser.add_argument(
+        "--backends",
+        default="gymnasium,envpool",
+        help="env backends for the aesweep rows (default gymnasium,envpool; envpool is "
+        "skipped when not installed)",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="rounds of every row (default 3; medians)"
+    )
     parser.add_argument("--allow-busy", action="store_true", help="measure on a busy machine")
     args = parser.parse_args()
 
@@ -323,32 +353,74 @@ def main() -> None:
     aesweep_rate(1, 500)  # warm-up: first-use imports and allocations
 
     figures: dict[str, Any] = {"cpu": cpu, "steps_per_agent": args.steps, "busy": busy}
-    # The env's own speed drifts on a shared host (seen: ±10 % within an hour), so it
-    # is measured in fresh processes before and after, and ratios use the faster.
-    raw_before = [raw_env_rate_fresh(30_000, cpu) for _ in range(3)]
-    figures["raw_env_steps_per_s"] = max(raw_before)
-    raw = figures["raw_env_steps_per_s"]
-    print(f"raw env (LunarLander-v3, random actions, best of 3 fresh): {raw:,.0f} steps/s")
-    figures["sb3_steps_per_s"] = sb3_rate(args.sb3_steps)
-    if figures["sb3_steps_per_s"] is None:
-        print("Stable-Baselines3 not installed (pip install -e '.[bench]'): skipped")
-    else:
-        print(f"Stable-Baselines3 DQN: {figures['sb3_steps_per_s']:,.0f} steps/s")
-
+    backends = args.backends.split(",")
+    if "envpool" in backends and raw_envpool_rate(1_000) is None:
+        print("envpool not installed (pip install -e '.[envpool]'): its rows are skipped")
+        backends.remove("envpool")
     ks = [int(k) for k in args.ks.split(",")]
-    rows = [
-        aesweep_rate(k, args.steps, arm, latent=12)  # the AE arm with the largest latent
-        for k in ks
-        for arm in ("baseline", "ae")
-    ]
-    figures["aesweep"] = rows
-    for row in rows:
+    cases = [(backend, k, arm) for backend in backends for k in ks for arm in ("baseline", "ae")]
+
+    # The host's speed drifts (seen: ±15 % between runs a minute apart), so the figures
+    # come in rounds: a raw env run in a fresh process, SB3, every aesweep row, and a
+    # raw run again after the last round. Each row's ratio in a round divides by the
+    # mean of the raw runs around it; a row's figure is the median over rounds.
+    raw_runs = [raw_env_rate_fresh(30_000, cpu)]
+    sb3_runs: list[float] = []
+    envpool_runs: list[float] = []
+    rounds: list[list[dict[str, Any]]] = []
+    for _ in range(args.rounds):
+        sb3 = sb3_rate(args.sb3_steps)
+        if sb3 is not None:
+            sb3_runs.append(sb3)
+        if "envpool" in backends:
+            envpool_runs.append(raw_envpool_rate(30_000) or 0.0)
+        rounds.append([aesweep_rate(k, args.steps, arm, 12, backend) for backend, k, arm in cases])
+        raw_runs.append(raw_env_rate_fresh(30_000, cpu))
+    figures["raw_env_runs"] = raw_runs
+    figures["sb3_runs"] = sb3_runs
+    figures["raw_envpool_runs"] = envpool_runs
+    raw = float(np.median(raw_runs))
+    figures["raw_env_steps_per_s"] = raw
+    figures["sb3_steps_per_s"] = float(np.median(sb3_runs)) if sb3_runs else None
+    print(
+        "raw env (LunarLander-v3, random actions, fresh processes between rounds): "
+        + ", ".join(f"{r:,.0f}" for r in raw_runs)
+        + f"; median {raw:,.0f} steps/s"
+    )
+    if sb3_runs:
+        print("Stable-Baselines3 DQN: " + ", ".join(f"{r:,.0f}" for r in sb3_runs) + " steps/s")
+    else:
+        print("Stable-Baselines3 not installed (pip install -e '.[bench]'): skipped")
+    if envpool_runs:
+        print(
+            "raw EnvPool (16 envs in one call, random actions): "
+            + ", ".join(f"{r:,.0f}" for r in envpool_runs)
+            + " steps/s"
+        )
+
+    rows = []
+    for i, (backend, k, arm) in enumerate(cases):
+        rates = [r[i]["agent_steps_per_s"] for r in rounds]
+        vs_raw = [rate / ((raw_runs[j] + raw_runs[j + 1]) / 2) for j, rate in enumerate(rates)]
+        row = {
+            "backend": backend,
+            "k": k,
+            "arm": arm,
+            "agent_steps_per_s": float(np.median(rates)),
+            "rounds": rates,
+            "vs_raw_env": float(np.median(vs_raw)),
+        }
+        if sb3_runs:
+            row["vs_sb3"] = float(np.median([r / b for r, b in zip(rates, sb3_runs, strict=True)]))
+        rows.append(row)
+        ratios = f"{row['vs_raw_env']:.1%} of raw gymnasium env"
+        if sb3_runs:
+            ratios += f", {row['vs_sb3']:.1f}x SB3"
+        label = f"{backend} K={k:>2} {arm}" + (" latent 12" if arm == "ae" else "")
+        each = "/".join(f"{r:,.0f}" for r in rates)
         rate = row["agent_steps_per_s"]
-        ratios = f"{rate / figures['raw_env_steps_per_s']:.0%} of raw env"
-        if figures["sb3_steps_per_s"]:
-            ratios += f", {rate / figures['sb3_steps_per_s']:.1f}x SB3"
-        label = f"K={row['k']:>2} {row['arm']}" + (" latent 12" if row["arm"] == "ae" else "")
-        print(f"aesweep {label:<22} {rate:>9,.0f} agent-steps/s  ({ratios})")
+        print(f"aesweep {label:<32} {rate:>9,.0f} agent-steps/s  ({ratios}; rounds {each})")
+    figures["aesweep"] = rows
 
     if args.whole_trial:
         whole = whole_trial_rate()
@@ -391,15 +463,6 @@ def main() -> None:
             + ", ".join("/".join(f"{w:.1f}" for w in p) + " s" for p in pair["two_trials_wall_s"])
             + ")"
         )
-    raw_after = [raw_env_rate_fresh(30_000, cpu) for _ in range(3)]
-    figures["raw_env_runs"] = {"before": raw_before, "after": raw_after}
-    print(
-        "raw env, fresh processes: before "
-        + ", ".join(f"{r:,.0f}" for r in raw_before)
-        + "; after "
-        + ", ".join(f"{r:,.0f}" for r in raw_after)
-        + f" (ratios above use {raw:,.0f})"
-    )
     figures["peak_rss_mib_k16_latent12"] = peak_rss_mib_k16_latent12()
     rss = figures["peak_rss_mib_k16_latent12"]
     print(f"peak resident memory, K=16 latent 12 trial: {rss:.0f} MiB")
