@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -18,6 +17,7 @@ from aesweep.config import ConfigError, TrialConfig, load_trial_config
 from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import format_stat
 from aesweep.results import SweepError, SweepInterrupted
+from aesweep.store import AnyPath
 
 
 class UsageError(Exception):
@@ -29,30 +29,25 @@ def _fail(code: int, message: str) -> NoReturn:
     raise SystemExit(code)
 
 
-_SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
+def local_path(value: str, what: str) -> AnyPath:
+    """A sweep location: a local (or NFS-mounted) path, ``file://PATH`` or ``s3://B/P``."""
+    from aesweep.store import StoreError, location
+
+    try:
+        return location(value, what)
+    except StoreError as error:
+        raise UsageError(str(error)) from None
 
 
-def local_path(value: str, what: str) -> Path:
-    """A local (or NFS-mounted) path; ``file://`` is taken off, other schemes refused.
-
-    ``s3://`` and ``gs://`` are not written through yet: taken as folder names they would
-    put a sweep in ``./s3:/...`` on one machine's disk while the user believes it is in
-    the object store.
-    """
-    match = _SCHEME.match(value)
-    if match is None:
-        return Path(value)
-    scheme = match.group(1).lower()
-    if scheme == "file":
-        return Path(value[len("file://") :] or "/")
-    raise UsageError(
-        f"{what} {value}: {scheme}:// storage is not supported yet; give a local or "
-        "NFS-mounted folder (every node of a cluster must see it)"
-    )
-
-
-def check_writable_dir(path: Path, flag: str) -> None:
+def check_writable_dir(path: AnyPath, flag: str) -> None:
     """Refuse early if ``path`` could not be created or written."""
+    from aesweep.store import StorePath, check_store
+
+    if isinstance(path, StorePath):
+        problem = check_store(path)
+        if problem:
+            raise UsageError(f"{flag} {path}: {problem}")
+        return
     probe = path
     while not probe.exists():
         probe = probe.parent
@@ -214,7 +209,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 # aesweep run / resume / status / export
 
 
-def _experiment_dir(path: str) -> Path:
+def _experiment_dir(path: str) -> AnyPath:
     exp_dir = local_path(path, "sweep folder")
     if not exp_dir.exists():
         raise UsageError(f"{exp_dir}: no such folder; give DIR/NAME of a sweep")
@@ -225,7 +220,7 @@ def _experiment_dir(path: str) -> Path:
     return exp_dir
 
 
-def _print_best(summary: dict[str, Any], exp_dir: Path) -> None:
+def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     from aesweep import results
     from aesweep.metrics import BOUND_NOTES, format_gain
 
@@ -317,7 +312,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(sweep.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
     exp_dir = sweep.start_sweep(data, spec, storage, print)
     print(f"experiment folder: {exp_dir}", flush=True)
-    print(f"optuna-dashboard {exp_dir / 'optuna.journal'}   # the Optuna studies", flush=True)
+    journal = sweep.journal_file(exp_dir)
+    note = f"   # a copy of {exp_dir / journal.name}" if journal.parent != exp_dir else ""
+    print(f"optuna-dashboard {journal}   # the Optuna studies{note}", flush=True)
     summary = sweep.run_experiment(exp_dir, print)
     _print_best(summary, exp_dir)
     return 0
@@ -452,8 +449,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     check_writable_dir(out, "--out")
     from aesweep.report import build_report
 
-    report = build_report(exp_dir, out, top=args.top)
-    print(f"wrote {report} and {len(list(out.glob('*.png')))} plots")
+    names = build_report(exp_dir, out, top=args.top)
+    plots = sum(name.endswith(".png") for name in names)
+    print(f"wrote {out / 'report.md'} and {plots} plots")
     return 0
 
 

@@ -9,12 +9,12 @@ confirmation starts (``DIR/NAME/confirm/plan.json``), so a resume runs the same 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 from aesweep.config import MAX_SEED, TrialConfig
 from aesweep.results import SweepError, baseline_key, ranked_trials
 from aesweep.space import SweepSpec
+from aesweep.store import AnyPath
 
 CONFIRM_DIR = "confirm"
 PLAN_FILE = "plan.json"
@@ -127,17 +127,17 @@ def make_plan(
     }
 
 
-def load_plan(exp_dir: Path) -> dict[str, Any] | None:
+def load_plan(exp_dir: AnyPath) -> dict[str, Any] | None:
     path = exp_dir / CONFIRM_DIR / PLAN_FILE
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def load_confirmation(exp_dir: Path) -> dict[str, Any] | None:
+def load_confirmation(exp_dir: AnyPath) -> dict[str, Any] | None:
     path = exp_dir / CONFIRM_FILE
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def run_results(exp_dir: Path) -> dict[str, dict[str, Any]]:
+def run_results(exp_dir: AnyPath) -> dict[str, dict[str, Any]]:
     """Finished runs of the confirmation: run name -> its full result (result.json)."""
     out: dict[str, dict[str, Any]] = {}
     folder = exp_dir / CONFIRM_DIR
@@ -148,7 +148,7 @@ def run_results(exp_dir: Path) -> dict[str, dict[str, Any]]:
         if not params_file.exists():
             continue
         name = json.loads(params_file.read_text()).get("run")
-        finals = sorted(trial_dir.glob("checkpoint_*/result.json"))
+        finals: list[AnyPath] = sorted(trial_dir.glob("checkpoint_*/result.json"), key=str)
         if name and finals:
             out[name] = json.loads(finals[-1].read_text())
     return out

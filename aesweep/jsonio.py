@@ -9,6 +9,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from aesweep.store import AnyPath, StorePath
+
 
 def json_safe(value: Any) -> Any:
     """NaN and infinities become null: JSON has no spelling for them."""
@@ -21,8 +23,14 @@ def json_safe(value: Any) -> Any:
     return value
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a reader never sees half a file."""
+def write_text_atomic(path: AnyPath, text: str) -> None:
+    """Write via a temporary file and rename, so a reader never sees half a file.
+
+    In an object store, one upload of the whole text: the object appears whole or not.
+    """
+    if isinstance(path, StorePath):
+        path.write_text(text)
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -41,11 +49,11 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
+def write_json_atomic(path: AnyPath, data: Any) -> None:
     write_text_atomic(path, json.dumps(json_safe(data), indent=1) + "\n")
 
 
-def write_yaml_atomic(path: Path, data: Any, header: str = "") -> None:
+def write_yaml_atomic(path: AnyPath, data: Any, header: str = "") -> None:
     import yaml
 
     write_text_atomic(path, header + yaml.safe_dump(data, sort_keys=False))

@@ -34,14 +34,17 @@ from aesweep.metrics import (
     moving_average,
 )
 from aesweep.seeding import stream
+from aesweep.store import AnyPath, local_copy, local_folder
 
 Arm = tuple[str, dict[str, Any]]
 
 
-def _final_result(exp_dir: Path, trial: dict[str, Any]) -> dict[str, Any] | None:
+def _final_result(exp_dir: AnyPath, trial: dict[str, Any]) -> dict[str, Any] | None:
     folder = results.scenario_folder(exp_dir, trial["scenario"])
     dirs = [p for p in folder.glob(f"*_{trial['trial_id']}_*") if p.is_dir()]
-    files = sorted(f for d in dirs for f in d.glob(f"checkpoint_*/{results.RESULT_FILE}"))
+    files = sorted(
+        (f for d in dirs for f in d.glob(f"checkpoint_*/{results.RESULT_FILE}")), key=str
+    )
     return json.loads(files[-1].read_text()) if files else None
 
 
@@ -338,12 +341,20 @@ def _trial_data(
     }
 
 
-def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
-    """Write PNG plots and report.md into ``out_dir``; return the report's path."""
+def build_report(exp_dir: AnyPath, out: AnyPath, top: int = 5) -> list[str]:
+    """Write PNG plots and report.md into ``out`` (a folder, local or in a store).
+
+    Returns the names written. In a store the files are uploaded once all are made.
+    """
+    with local_folder(out) as out_dir:
+        _build_report(exp_dir, out_dir, top)
+        return sorted(p.name for p in out_dir.iterdir())
+
+
+def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
     spec = results.load_experiment_spec(exp_dir)
     summary = results.summarize(exp_dir)
     cache = results.BaselineCache(exp_dir.parent / "baselines")
-    out_dir.mkdir(parents=True, exist_ok=True)
     ranked = results.ranked_trials(spec, summary["trials"])
     full = {t["trial_id"]: r for t in ranked if (r := _final_result(exp_dir, t)) is not None}
     plots: list[tuple[str, str]] = []
@@ -388,13 +399,12 @@ def build_report(exp_dir: Path, out_dir: Path, top: int = 5) -> Path:
     confirmation = load_confirmation(exp_dir)
     if confirmation is not None:
         text += "\n" + _confirmed_markdown(confirmation)
-    report.write_text(text)
     # One line per trial: small enough to commit, still readable with grep.
     data = json_safe(_trial_data(summary, full, baselines))
     lines = [json.dumps({k: v for k, v in data.items() if k != "trials"})]
     lines += [json.dumps(t) for t in data["trials"]]
     write_text_atomic(out_dir / "trials.jsonl", "\n".join(lines) + "\n")
-    return report
+    write_text_atomic(report, text)
 
 
 def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
@@ -458,14 +468,20 @@ def _importances(study: Any, sign: float) -> dict[str, float]:
             return {}
 
 
-def _optuna_plots(exp_dir: Path, spec: Any, out_dir: Path) -> list[tuple[str, str]]:
+def _optuna_plots(exp_dir: AnyPath, spec: Any, out_dir: Path) -> list[tuple[str, str]]:
     import optuna
     from optuna.storages.journal import JournalFileBackend
 
-    journal = exp_dir / results.JOURNAL_FILE
-    if not journal.exists():
-        return []
-    storage = optuna.storages.JournalStorage(JournalFileBackend(str(journal)))
+    with local_copy(exp_dir / results.JOURNAL_FILE) as journal:
+        if journal is None:
+            return []
+        storage = optuna.storages.JournalStorage(JournalFileBackend(str(journal)))
+        return _study_plots(storage, spec, out_dir)
+
+
+def _study_plots(storage: Any, spec: Any, out_dir: Path) -> list[tuple[str, str]]:
+    import optuna
+
     out = []
     # Optuna's default importance evaluator (PED-ANOVA) ranks params by how they reach
     # *low* target values, so a maximised objective is negated.

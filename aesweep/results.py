@@ -10,7 +10,6 @@ import hashlib
 import json
 import re
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +29,7 @@ from aesweep.metrics import (
 )
 from aesweep.seeding import stream
 from aesweep.space import SweepSpec, sweep_spec_from_dict
+from aesweep.store import AnyPath, location
 from aesweep.yamlio import load_yaml_mapping
 
 RESULT_FILE = "result.json"  # a finished trial's full result, in its final checkpoint
@@ -76,9 +76,16 @@ def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> s
 
 @dataclass(frozen=True)
 class BaselineCache:
-    folder: Path
+    """Finished baselines by key, as KEY.json in a folder beside the sweeps (or a store)."""
 
-    def path(self, key: str) -> Path:
+    folder: AnyPath
+
+    @staticmethod
+    def at(folder: str) -> BaselineCache:
+        """The cache at a location given as text (how a trial worker receives it)."""
+        return BaselineCache(location(folder, "baseline cache"))
+
+    def path(self, key: str) -> AnyPath:
         return self.folder / f"{key}.json"
 
     def get(self, key: str) -> dict[str, Any] | None:
@@ -91,7 +98,7 @@ class BaselineCache:
         write_json_atomic(self.path(key), result)
 
 
-def scenario_baseline_key(exp_dir: Path, spec: SweepSpec, index: int) -> str:
+def scenario_baseline_key(exp_dir: AnyPath, spec: SweepSpec, index: int) -> str:
     """The baseline key a sweep's scenario recorded when it started (else today's).
 
     Recorded, because the key holds a fingerprint of the code: after an edit, an old
@@ -103,11 +110,11 @@ def scenario_baseline_key(exp_dir: Path, spec: SweepSpec, index: int) -> str:
     return baseline_key(spec.scenario_trial(spec.scenarios[index]))
 
 
-def scenario_folder(exp_dir: Path, index: int) -> Path:
+def scenario_folder(exp_dir: AnyPath, index: int) -> AnyPath:
     return exp_dir / f"scenario-{index}"
 
 
-def load_experiment_spec(exp_dir: Path) -> SweepSpec:
+def load_experiment_spec(exp_dir: AnyPath) -> SweepSpec:
     from aesweep.config import ConfigError
 
     path = exp_dir / SPEC_FILE
@@ -123,7 +130,7 @@ def load_experiment_spec(exp_dir: Path) -> SweepSpec:
 # Reading results (works during and after a run)
 
 
-def _trial_rows(exp_dir: Path, index: int) -> list[dict[str, Any]]:
+def _trial_rows(exp_dir: AnyPath, index: int) -> list[dict[str, Any]]:
     """Tune's view of a scenario's trials, from the experiment folder."""
     scenario_dir = scenario_folder(exp_dir, index)
     if not scenario_dir.exists():
@@ -164,11 +171,11 @@ def _id_from_dir(name: str) -> str:
     return match.group(1) if match else name
 
 
-def _trial_states(exp_dir: Path, index: int) -> dict[str, dict[str, Any]]:
+def _trial_states(exp_dir: AnyPath, index: int) -> dict[str, dict[str, Any]]:
     """trial_id -> {status, error} from Tune's experiment state file."""
     scenario_dir = scenario_folder(exp_dir, index)
     states: dict[str, dict[str, Any]] = {}
-    candidates = sorted(scenario_dir.glob("experiment_state-*.json"))
+    candidates: list[AnyPath] = sorted(scenario_dir.glob("experiment_state-*.json"), key=str)
     if not candidates:
         return states
     data = json.loads(candidates[-1].read_text())
@@ -188,7 +195,7 @@ def _trial_states(exp_dir: Path, index: int) -> dict[str, dict[str, Any]]:
     return states
 
 
-def scenario_finished(spec: SweepSpec, exp_dir: Path, index: int) -> bool:
+def scenario_finished(spec: SweepSpec, exp_dir: AnyPath, index: int) -> bool:
     rows = _trial_rows(exp_dir, index)
     states = _trial_states(exp_dir, index)
     done = [
@@ -197,7 +204,7 @@ def scenario_finished(spec: SweepSpec, exp_dir: Path, index: int) -> bool:
     return len(done) >= spec.num_samples
 
 
-def _error_reason(trial_dir: Path) -> str | None:
+def _error_reason(trial_dir: AnyPath) -> str | None:
     """The last line of Tune's error.txt: the exception and its message."""
     diverged = trial_dir / "diverged.txt"
     if diverged.exists():
@@ -209,7 +216,7 @@ def _error_reason(trial_dir: Path) -> str | None:
     return lines[-1][:500] if lines else None
 
 
-def summarize(exp_dir: Path) -> dict[str, Any]:
+def summarize(exp_dir: AnyPath) -> dict[str, Any]:
     """Every trial with its config, status, final metrics and gain; the best; baselines.
 
     A trial's ``gain`` is :func:`aesweep.metrics.paired_gain` of its last report against

@@ -49,6 +49,7 @@ from aesweep.results import (
     summarize,
 )
 from aesweep.space import ParamSpec, SweepSpec
+from aesweep.store import AnyPath, StorePath, local_mirror
 from aesweep.trainable import confirm_trial, train_trial
 
 Printer = Callable[[str], None]
@@ -170,6 +171,8 @@ class _OptunaSearch(OptunaSearch):
     when that value exists (our intermediate reports carry the censored objective).
     """
 
+    journal_home: StorePath | None = None  # the sweep folder in a store: copy there
+
     def on_trial_complete(
         self, trial_id: str, result: dict[str, Any] | None = None, error: bool = False
     ) -> None:
@@ -179,8 +182,30 @@ class _OptunaSearch(OptunaSearch):
             with contextlib.suppress(RuntimeError):
                 study.tell(self._ot_trials[trial_id], state=optuna.trial.TrialState.FAIL)
             self._completed_trials.add(trial_id)
-            return
-        super().on_trial_complete(trial_id, result, error)
+        else:
+            super().on_trial_complete(trial_id, result, error)
+        if self.journal_home is not None:
+            push_journal(self.journal_home)
+
+    def suggest(self, trial_id: str) -> dict[str, Any] | None:
+        suggestion = super().suggest(trial_id)
+        # The store's journal is never older than the searcher state Tune saves next.
+        if self.journal_home is not None:
+            push_journal(self.journal_home)
+        return suggestion
+
+    def restore(self, checkpoint_path: str) -> None:
+        super().restore(checkpoint_path)
+        if self.journal_home is not None:
+            # The saved study names the journal's local path on the machine that saved it.
+            old = typing.cast(optuna.Study, self._ot_study)
+            self._storage = journal_storage(self.journal_home)
+            self._ot_study = optuna.load_study(  # type: ignore[assignment]
+                study_name=self._study_name,
+                storage=self._storage,
+                sampler=old.sampler,
+                pruner=old.pruner,
+            )
 
     def on_trial_result(self, trial_id: str, result: dict[str, Any]) -> None:
         # Intermediate values would only feed Optuna's pruner, which Ray fixes to NopPruner
@@ -259,11 +284,43 @@ def _sampler(spec: SweepSpec, seed: int) -> optuna.samplers.BaseSampler:
     raise SweepError(f"unknown sampler {kind!r}")
 
 
-def journal_storage(exp_dir: Path) -> optuna.storages.BaseStorage:
+def journal_file(exp_dir: AnyPath) -> Path:
+    """The Optuna journal's local file: in the sweep folder, or a mirror of a store's copy.
+
+    Optuna's journal needs a POSIX file (appends and a lock), which an object store is
+    not. So a sweep in a store keeps its journal in a local folder of the driver
+    (:func:`aesweep.store.local_mirror`), taken from the store when the driver starts
+    (:func:`pull_journal`) and copied back after every trial and at the end
+    (:func:`push_journal`): the store's copy opens in ``optuna-dashboard`` once
+    downloaded, and ``aesweep resume`` restores the study with its history from it.
+    """
+    if isinstance(exp_dir, StorePath):
+        return local_mirror(exp_dir, "optuna") / JOURNAL_FILE
+    return exp_dir / JOURNAL_FILE
+
+
+def pull_journal(exp_dir: AnyPath) -> None:
+    """Make the local journal the store's copy (none there: no local one either)."""
+    if isinstance(exp_dir, StorePath):
+        remote, local = exp_dir / JOURNAL_FILE, journal_file(exp_dir)
+        if remote.is_file():
+            remote.download(local)
+        else:
+            local.unlink(missing_ok=True)
+
+
+def push_journal(exp_dir: AnyPath) -> None:
+    """Copy the local journal to the store (one upload: the copy there is never half)."""
+    local = journal_file(exp_dir)
+    if isinstance(exp_dir, StorePath) and local.is_file():
+        (exp_dir / JOURNAL_FILE).write_bytes(local.read_bytes())
+
+
+def journal_storage(exp_dir: AnyPath) -> optuna.storages.BaseStorage:
     """The Optuna storage object (not a URL: OptunaSearch needs the object)."""
     from optuna.storages.journal import JournalFileBackend
 
-    return optuna.storages.JournalStorage(JournalFileBackend(str(exp_dir / JOURNAL_FILE)))
+    return optuna.storages.JournalStorage(JournalFileBackend(str(journal_file(exp_dir))))
 
 
 def study_name(spec: SweepSpec, index: int) -> str:
@@ -273,7 +330,7 @@ def study_name(spec: SweepSpec, index: int) -> str:
 def _make_tuner_parts(
     spec: SweepSpec,
     index: int,
-    exp_dir: Path,
+    exp_dir: AnyPath,
     baseline: dict[str, Any] | None,
     cache: BaselineCache,
     key: str,
@@ -305,6 +362,8 @@ def _make_tuner_parts(
         study_name=study_name(spec, index),
         storage=journal_storage(exp_dir),
     )
+    if isinstance(exp_dir, StorePath):
+        searcher.journal_home = exp_dir
     limited: Searcher = ConcurrencyLimiter(searcher, max_concurrent=spec.search.max_concurrent)
     computes_baseline = spec.baseline and baseline is None
     if computes_baseline:
@@ -340,7 +399,7 @@ def _make_tuner_parts(
 
 
 def _run_scenario(
-    spec: SweepSpec, index: int, exp_dir: Path, cache: BaselineCache, say: Printer
+    spec: SweepSpec, index: int, exp_dir: AnyPath, cache: BaselineCache, say: Printer
 ) -> None:
     sigma = spec.scenarios[index]
     base = spec.scenario_trial(sigma)
@@ -390,6 +449,7 @@ def _run_scenario(
             )
     if scenario_finished(spec, exp_dir, index):
         close_orphans(exp_dir, spec, index)
+    push_journal(exp_dir)
     if not scenario_finished(spec, exp_dir, index):
         # Tune stops gracefully on Ctrl-C and returns; the experiment state is saved.
         raise SweepInterrupted(
@@ -399,7 +459,7 @@ def _run_scenario(
         raise SweepError(f"scenario {index}: the baseline trial did not finish; see {scenario_dir}")
 
 
-def close_orphans(exp_dir: Path, spec: SweepSpec, index: int) -> int:
+def close_orphans(exp_dir: AnyPath, spec: SweepSpec, index: int) -> int:
     """Mark Optuna trials still RUNNING after Tune finished as FAIL; return how many.
 
     They are suggestions whose Tune trial was lost with a killed driver before Tune
@@ -414,7 +474,9 @@ def close_orphans(exp_dir: Path, spec: SweepSpec, index: int) -> int:
     return closed
 
 
-def start_sweep(spec_data: dict[str, Any], spec: SweepSpec, storage: Path, say: Printer) -> Path:
+def start_sweep(
+    spec_data: dict[str, Any], spec: SweepSpec, storage: AnyPath, say: Printer
+) -> AnyPath:
     """Create the experiment folder with the spec in it; refuse to reuse a folder."""
     exp_dir = storage / spec.name
     if (exp_dir / SPEC_FILE).exists():
@@ -427,10 +489,11 @@ def start_sweep(spec_data: dict[str, Any], spec: SweepSpec, storage: Path, say: 
     return exp_dir
 
 
-def run_experiment(exp_dir: Path, say: Printer) -> dict[str, Any]:
+def run_experiment(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
     """Run (or continue) every scenario of the sweep in ``exp_dir``; write the outputs."""
     spec = load_experiment_spec(exp_dir)
     cache = BaselineCache(exp_dir.parent / "baselines")
+    pull_journal(exp_dir)
     for index in range(len(spec.scenarios)):
         # Finished: every trial, and the baseline's own trial (it may end last).
         has_baseline = not spec.baseline or (
@@ -472,7 +535,7 @@ def censored_objective_note(spec: SweepSpec, summary: dict[str, Any]) -> str | N
     )
 
 
-def write_outputs(exp_dir: Path) -> dict[str, Any]:
+def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
     """summary.json and best.yaml: the best *confirmed* config once there is one."""
     spec = load_experiment_spec(exp_dir)
     summary = summarize(exp_dir)
@@ -500,7 +563,7 @@ def write_outputs(exp_dir: Path) -> dict[str, Any]:
 
 
 def run_confirm(
-    exp_dir: Path,
+    exp_dir: AnyPath,
     say: Printer,
     top: int | None = None,
     seeds: int | None = None,

@@ -112,7 +112,7 @@ def train_trial(
     whose result goes to the baseline cache (``baseline_cache``/``baseline_key``.json);
     a trial that finishes after it reads it from there for its gain.
     """
-    cache = BaselineCache(Path(baseline_cache)) if baseline_cache and baseline_key else None
+    cache = BaselineCache.at(baseline_cache) if baseline_cache and baseline_key else None
     if params.get(BASELINE_PARAM):
         config = TrialConfig.from_dict({**base_trial, "arm": "baseline"})
         result = run_reported(

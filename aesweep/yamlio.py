@@ -13,6 +13,8 @@ from typing import Any
 
 import yaml
 
+from aesweep.store import StorePath
+
 MAX_FILE_BYTES = 1_000_000
 # The size of the document with every alias expanded. Aliases share nodes, so a
 # "billion laughs" file is small on disk but explodes when walked; refuse it early.
@@ -100,19 +102,30 @@ def _expanded_shape(root: yaml.Node) -> tuple[int, int]:
     return size[id(root)], depth[id(root)]
 
 
-def load_yaml_mapping(path: str | Path, error: Callable[[str, str], Exception]) -> dict[str, Any]:
+def load_yaml_mapping(
+    path: str | Path | StorePath, error: Callable[[str, str], Exception]
+) -> dict[str, Any]:
     """Read ``path`` as a YAML mapping. Raises ``error("", message)`` naming the file."""
-    path = Path(path)
-    if not path.exists():
-        raise error("", f"{path}: no such file")
-    if path.is_dir():
-        raise error("", f"{path}: is a directory, expected a YAML file")
-    if not os.access(path, os.R_OK):
-        raise error("", f"{path}: not readable")
-    if path.stat().st_size > MAX_FILE_BYTES:
-        raise error("", f"{path}: larger than {MAX_FILE_BYTES} bytes")
+    if isinstance(path, StorePath):
+        if not path.is_file():
+            raise error("", f"{path}: no such file")
+        data = path.read_bytes()
+        if len(data) > MAX_FILE_BYTES:
+            raise error("", f"{path}: larger than {MAX_FILE_BYTES} bytes")
+        raw: str | bytes = data
+    else:
+        path = Path(path)
+        if not path.exists():
+            raise error("", f"{path}: no such file")
+        if path.is_dir():
+            raise error("", f"{path}: is a directory, expected a YAML file")
+        if not os.access(path, os.R_OK):
+            raise error("", f"{path}: not readable")
+        if path.stat().st_size > MAX_FILE_BYTES:
+            raise error("", f"{path}: larger than {MAX_FILE_BYTES} bytes")
+        raw = path.read_bytes()
     try:
-        text = path.read_text(encoding="utf-8")
+        text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError:
         raise error("", f"{path}: not UTF-8 text") from None
     if not text.strip():

@@ -23,7 +23,8 @@ def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     saved = dict(os.environ)
     home = tmp_path_factory.mktemp("home")
     os.environ["HOME"] = str(home)
-    for key in [k for k in os.environ if k.startswith("RAY_AUTH")]:
+    # Nor the machine's cloud credentials: the S3 tests bring their own server and keys.
+    for key in [k for k in os.environ if k.startswith(("RAY_AUTH", "AWS_"))]:
         del os.environ[key]
     try:
         yield home

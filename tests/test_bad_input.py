@@ -419,8 +419,8 @@ def test_every_exception_survives_pickling() -> None:
         assert vars(copy) == vars(err), cls
 
 
-@pytest.mark.parametrize("scheme", ["s3", "gs", "S3", "hdfs"])
-def test_object_store_paths_are_refused_not_taken_as_folder_names(
+@pytest.mark.parametrize("scheme", ["gs", "GS", "hdfs", "az"])
+def test_unsupported_stores_are_refused_not_taken_as_folder_names(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
@@ -430,7 +430,7 @@ def test_object_store_paths_are_refused_not_taken_as_folder_names(
     url = f"{scheme}://bucket/res"
     smoke = str(REPO / "search_spaces" / "smoke.yaml")
     trial = str(REPO / "configs" / "tiny.yaml")
-    message = f"{scheme.lower()}:// storage is not supported yet"
+    message = f"{scheme.lower()}:// storage is not supported; give s3://BUCKET/PREFIX"
     commands = [
         ["run", smoke, "--storage-path", url],
         ["trial", trial, "--out", url],
@@ -438,7 +438,7 @@ def test_object_store_paths_are_refused_not_taken_as_folder_names(
         ["confirm", f"{url}/smoke"],
     ]
     assert_refused(commands, message, capsys)
-    assert list(tmp_path.iterdir()) == []  # no ./s3:/bucket/res
+    assert list(tmp_path.iterdir()) == []  # no ./gs:/bucket/res
 
 
 def test_file_urls_are_local_paths(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -287,8 +287,9 @@ def test_report_table_and_plots_without_warnings(sweep: Path, tmp_path: Path) ->
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         warnings.simplefilter("error", UserWarning)
-        path = report.build_report(sweep, out)
-    markdown = path.read_text()
+        names = report.build_report(sweep, out)
+    assert "report.md" in names and "trials.jsonl" in names
+    markdown = (out / "report.md").read_text()
     lines = markdown.splitlines()
     header = next(line for line in lines if line.startswith("| rank"))
     cells = [c.strip() for c in header.split("|")]

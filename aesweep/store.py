@@ -1,0 +1,287 @@
+"""Where sweeps live: a local (or NFS-mounted) folder, or an S3 bucket, behind one interface.
+
+A sweep folder is a :class:`pathlib.Path` when it is local and a :class:`StorePath` when
+it is in an object store. ``StorePath`` has the part of ``Path``'s interface that
+aesweep uses (``/``, ``name``, ``parent``, ``exists``, ``is_dir``, ``iterdir``, ``glob``,
+``read_text``, ``write_text``, ...) and does all of it through pyarrow's filesystem, the
+layer Ray Tune itself writes trials through, so aesweep and Tune see the same files.
+
+Credentials and the endpoint come from the environment only (``AWS_ACCESS_KEY_ID``,
+``AWS_SECRET_ACCESS_KEY``, ``AWS_SESSION_TOKEN``, ``AWS_DEFAULT_REGION``,
+``AWS_ENDPOINT_URL`` for an S3-compatible server); aesweep never writes or prints them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fnmatch
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+# Schemes that work end to end (tested against a real S3 server); others are refused.
+SUPPORTED_SCHEMES = ("s3",)
+
+
+class StoreError(ValueError):
+    """A storage location that cannot be used (one line, for the CLI)."""
+
+
+_SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.-]*)://")
+
+
+def location(value: str, what: str) -> Path | StorePath:
+    """A sweep location from the command line: ``s3://bucket/prefix``, ``file://`` or a path.
+
+    Any other scheme is refused rather than taken as a local folder: ``gs://b/res`` as a
+    path would put a sweep in ``./gs:/b/res`` on one machine's disk while the user
+    believes it is in the object store.
+    """
+    match = _SCHEME.match(value)
+    if match is None:
+        return Path(value)
+    scheme = match.group(1).lower()
+    rest = value[match.end() :]
+    if scheme == "file":
+        return Path(rest or "/")
+    if scheme not in SUPPORTED_SCHEMES:
+        raise StoreError(
+            f"{what} {value}: {scheme}:// storage is not supported; give s3://BUCKET/PREFIX, "
+            "or a local or NFS-mounted folder (every node of a cluster must see it)"
+        )
+    if not rest.strip("/"):
+        raise StoreError(f"{what} {value}: no bucket given; give s3://BUCKET/PREFIX")
+    return StorePath(f"{scheme}://", rest)
+
+
+def _filesystem(scheme: str, bucket: str) -> Any:
+    import pyarrow.fs
+
+    try:
+        # from_uri reads the region, AWS_ENDPOINT_URL and the credentials chain.
+        fs, _ = pyarrow.fs.FileSystem.from_uri(f"{scheme}{bucket}")
+    except (OSError, ValueError) as error:
+        raise StoreError(f"{scheme}{bucket}: cannot open the store: {error}") from None
+    return fs
+
+
+_FILESYSTEMS: dict[tuple[str, str], Any] = {}
+
+
+class StorePath:
+    """A file or folder in an object store, addressed like a ``Path`` (see the module)."""
+
+    def __init__(self, scheme: str, path: str) -> None:
+        self.scheme = scheme  # "s3://"
+        self.path = path.strip("/")  # "bucket/key/parts"
+
+    # -- naming ------------------------------------------------------------------------
+
+    @property
+    def fs(self) -> Any:
+        bucket = self.path.split("/", 1)[0]
+        key = (self.scheme, bucket)
+        if key not in _FILESYSTEMS:
+            _FILESYSTEMS[key] = _filesystem(self.scheme, bucket)
+        return _FILESYSTEMS[key]
+
+    def __truediv__(self, name: str) -> StorePath:
+        return StorePath(self.scheme, f"{self.path}/{name}")
+
+    def __str__(self) -> str:
+        return f"{self.scheme}{self.path}"
+
+    def __repr__(self) -> str:
+        return f"StorePath({str(self)!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, StorePath) and str(other) == str(self)
+
+    def __hash__(self) -> int:
+        return hash(str(self))
+
+    def __lt__(self, other: StorePath) -> bool:
+        return str(self) < str(other)
+
+    @property
+    def name(self) -> str:
+        return self.path.rsplit("/", 1)[-1]
+
+    @property
+    def stem(self) -> str:
+        name = self.name
+        return name.rsplit(".", 1)[0] if "." in name[1:] else name
+
+    @property
+    def parent(self) -> StorePath:
+        head = self.path.rsplit("/", 1)[0] if "/" in self.path else self.path
+        return StorePath(self.scheme, head)
+
+    def absolute(self) -> StorePath:
+        return self
+
+    # -- queries -----------------------------------------------------------------------
+
+    def _type(self) -> Any:
+        import pyarrow.fs
+
+        info = self.fs.get_file_info(self.path)
+        if info.type == pyarrow.fs.FileType.NotFound and "/" not in self.path:
+            return pyarrow.fs.FileType.Directory  # a bucket, empty or not
+        return info.type
+
+    def exists(self) -> bool:
+        import pyarrow.fs
+
+        return bool(self._type() != pyarrow.fs.FileType.NotFound)
+
+    def is_dir(self) -> bool:
+        import pyarrow.fs
+
+        return bool(self._type() == pyarrow.fs.FileType.Directory)
+
+    def is_file(self) -> bool:
+        import pyarrow.fs
+
+        return bool(self._type() == pyarrow.fs.FileType.File)
+
+    def iterdir(self) -> Iterator[StorePath]:
+        import pyarrow.fs
+
+        selector = pyarrow.fs.FileSelector(self.path, allow_not_found=True)
+        for info in sorted(self.fs.get_file_info(selector), key=lambda i: i.path):
+            yield StorePath(self.scheme, info.path)
+
+    def glob(self, pattern: str) -> Iterator[StorePath]:
+        """Matches of ``pattern`` (``*`` and ``?`` within one level; no ``**``)."""
+        level = [self]
+        for part in pattern.split("/"):
+            if not any(c in part for c in "*?["):
+                level = [p / part for p in level if (p / part).exists()]
+                continue
+            level = [c for p in level for c in p.iterdir() if fnmatch.fnmatchcase(c.name, part)]
+        yield from sorted(level)
+
+    # -- contents ----------------------------------------------------------------------
+
+    def read_bytes(self) -> bytes:
+        try:
+            with self.fs.open_input_stream(self.path) as f:
+                return bytes(f.read())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{self}: no such file") from None
+
+    def read_text(self, encoding: str = "utf-8") -> str:
+        return self.read_bytes().decode(encoding)
+
+    def write_bytes(self, data: bytes) -> None:
+        """One upload: an object store shows the object whole or not at all."""
+        with self.fs.open_output_stream(self.path) as f:
+            f.write(data)
+
+    def write_text(self, text: str, encoding: str = "utf-8") -> None:
+        self.write_bytes(text.encode(encoding))
+
+    def mkdir(self, parents: bool = True, exist_ok: bool = True) -> None:
+        self.fs.create_dir(self.path, recursive=True)  # object stores: nothing to make
+
+    def unlink(self, missing_ok: bool = False) -> None:
+        try:
+            self.fs.delete_file(self.path)
+        except FileNotFoundError:
+            if not missing_ok:
+                raise
+
+    def upload(self, local: Path) -> None:
+        """Copy a local file or folder here."""
+        if local.is_dir():
+            for child in sorted(local.iterdir()):
+                (self / child.name).upload(child)
+        else:
+            self.write_bytes(local.read_bytes())
+
+    def download(self, local: Path) -> None:
+        """Copy this file here to ``local`` (atomically: a reader never sees half)."""
+        local.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=local.parent, prefix=f".{local.name}.")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(self.read_bytes())
+            os.replace(tmp, local)
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+
+
+AnyPath = Path | StorePath
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())[:300]
+
+
+def check_store(path: StorePath) -> str | None:
+    """Why sweeps cannot be written under ``path`` (no bucket, no access), or None."""
+    import pyarrow.fs
+
+    bucket = path.path.split("/", 1)[0]
+    try:
+        info = path.fs.get_file_info(bucket)
+        if info.type == pyarrow.fs.FileType.NotFound:
+            return f"no bucket {bucket!r} there; create it first"
+        probe = path / ".aesweep-write-check"
+        probe.write_bytes(b"")
+        probe.unlink(missing_ok=True)
+    except (OSError, StoreError) as error:
+        return f"cannot write there: {_one_line(error)}"
+    return None
+
+
+def is_remote(path: AnyPath) -> bool:
+    return isinstance(path, StorePath)
+
+
+@contextlib.contextmanager
+def local_copy(path: AnyPath) -> Iterator[Path | None]:
+    """The file as a local path (downloaded to a temporary folder if remote); None if absent."""
+    if not isinstance(path, StorePath):
+        yield path if path.exists() else None
+        return
+    if not path.is_file():
+        yield None
+        return
+    with tempfile.TemporaryDirectory(prefix="aesweep-") as tmp:
+        local = Path(tmp) / path.name
+        path.download(local)
+        yield local
+
+
+@contextlib.contextmanager
+def local_folder(path: AnyPath) -> Iterator[Path]:
+    """A local folder to write into; for a remote ``path``, uploaded there at the end.
+
+    Nothing is uploaded if the block fails, so a store never holds half the output.
+    """
+    if not isinstance(path, StorePath):
+        path.mkdir(parents=True, exist_ok=True)
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="aesweep-") as tmp:
+        yield Path(tmp)
+        path.upload(Path(tmp))
+
+
+def local_mirror(path: StorePath, purpose: str) -> Path:
+    """A fixed local folder for ``path``'s working copies (the Optuna journal).
+
+    Fixed, not fresh, because Tune pickles the searcher with the journal's local path
+    and a resume on this machine must find it there again.
+    """
+    import hashlib
+
+    digest = hashlib.sha256(str(path).encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / "aesweep-store" / digest / purpose
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder

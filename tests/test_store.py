@@ -1,0 +1,320 @@
+"""Sweeps in an S3 bucket, against a real S3 server (moto's) on loopback, started here.
+
+The server runs as its own process on 127.0.0.1; credentials reach aesweep, Ray and
+pyarrow only through the environment, and the tests check that they are never written
+to the bucket or to any output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from aesweep import store
+from aesweep.jsonio import write_json_atomic
+from aesweep.results import BaselineCache
+from tests.ray_cluster import LocalCluster, free_port
+from tests.test_sweep import spec_text
+
+BUCKET = "sweeps"
+REPO = Path(__file__).resolve().parent.parent
+
+
+class S3Server:
+    """moto's standalone S3 server on a free loopback port, and the env that reaches it."""
+
+    def __init__(self, folder: Path) -> None:
+        self.port = free_port()
+        self.env = {
+            "AWS_ACCESS_KEY_ID": "AKIA" + secrets.token_hex(8).upper(),
+            "AWS_SECRET_ACCESS_KEY": secrets.token_hex(20),
+            "AWS_DEFAULT_REGION": "us-east-1",
+            "AWS_ENDPOINT_URL": f"http://127.0.0.1:{self.port}",
+        }
+        self.log = open(folder / "moto.log", "wb")  # noqa: SIM115 (closed in stop)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(self.port)],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.time() + 30
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
+                break
+            except OSError:
+                assert self.proc.poll() is None and time.time() < deadline, "moto did not start"
+                time.sleep(0.1)
+
+    def client(self):  # type: ignore[no-untyped-def]
+        import boto3
+
+        return boto3.client(
+            "s3",
+            endpoint_url=self.env["AWS_ENDPOINT_URL"],
+            aws_access_key_id=self.env["AWS_ACCESS_KEY_ID"],
+            aws_secret_access_key=self.env["AWS_SECRET_ACCESS_KEY"],
+            region_name="us-east-1",
+        )
+
+    def list_keys(self, prefix: str = "") -> list[str]:
+        pages = self.client().get_paginator("list_objects_v2")
+        found = pages.paginate(Bucket=BUCKET, Prefix=prefix)
+        return sorted(o["Key"] for page in found for o in page.get("Contents", []))
+
+    def read(self, key: str) -> bytes:
+        return bytes(self.client().get_object(Bucket=BUCKET, Key=key)["Body"].read())
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=30)
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def s3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[S3Server]:
+    server = S3Server(tmp_path_factory.mktemp("moto"))
+    server.client().create_bucket(Bucket=BUCKET)
+    saved = dict(os.environ)
+    os.environ.update(server.env)  # this process's pyarrow (the unit tests)
+    try:
+        yield server
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+        store._FILESYSTEMS.clear()
+        server.stop()
+
+
+def assert_no_secret(s3: S3Server, *texts: str) -> None:
+    secret = s3.env["AWS_SECRET_ACCESS_KEY"].encode()
+    key_id = s3.env["AWS_ACCESS_KEY_ID"].encode()
+    for key in s3.list_keys():
+        data = s3.read(key)
+        assert secret not in data and key_id not in data, key
+    for text in texts:
+        assert s3.env["AWS_SECRET_ACCESS_KEY"] not in text
+        assert s3.env["AWS_ACCESS_KEY_ID"] not in text
+
+
+def downloaded_study(s3: S3Server, key: str, name: str, folder: Path) -> optuna.Study:
+    """The study in the store's copy of the journal, as optuna-dashboard would open it."""
+    journal = folder / "optuna.journal"
+    journal.write_bytes(s3.read(key))
+    backend = optuna.storages.journal.JournalFileBackend(str(journal))
+    return optuna.load_study(study_name=name, storage=optuna.storages.JournalStorage(backend))
+
+
+# ---------------------------------------------------------------------------
+# The filesystem layer
+
+
+def test_store_paths_read_write_list_like_paths(s3: S3Server) -> None:
+    root = store.location(f"s3://{BUCKET}/unit/", "--storage-path")
+    assert isinstance(root, store.StorePath) and str(root) == f"s3://{BUCKET}/unit"
+    assert not root.exists()
+    write_json_atomic(root / "a" / "checkpoint_000001" / "result.json", {"x": 1})
+    write_json_atomic(root / "a" / "checkpoint_000000" / "result.json", {"x": 0})
+    (root / "b.txt").write_text("hello")
+    assert root.is_dir() and (root / "b.txt").is_file() and not (root / "b.txt").is_dir()
+    assert [p.name for p in root.iterdir()] == ["a", "b.txt"]
+    found = [str(p) for p in root.glob("a/checkpoint_*/result.json")]
+    assert found == [
+        f"s3://{BUCKET}/unit/a/checkpoint_000000/result.json",
+        f"s3://{BUCKET}/unit/a/checkpoint_000001/result.json",
+    ]
+    assert json.loads((root / "a" / "checkpoint_000001" / "result.json").read_text()) == {"x": 1}
+    assert (root / "b.txt").parent == root and (root / "b.txt").stem == "b"
+    assert "unit/b.txt" in s3.list_keys("unit/")  # really in the bucket
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        (root / "missing.json").read_text()
+
+    cache = BaselineCache(store.location(f"s3://{BUCKET}/unit/baselines", "cache"))
+    assert cache.get("k1") is None
+    cache.put("k1", {"per_seed": [1, 2]})
+    assert BaselineCache.at(f"s3://{BUCKET}/unit/baselines").get("k1") == {"per_seed": [1, 2]}
+
+
+def test_a_failed_output_uploads_nothing(s3: S3Server) -> None:
+    out = store.location(f"s3://{BUCKET}/half/report", "--out")
+    with pytest.raises(RuntimeError), store.local_folder(out) as folder:
+        (folder / "a.png").write_bytes(b"png")
+        raise RuntimeError("the plot failed")
+    assert s3.list_keys("half/") == []
+    with store.local_folder(out) as folder:
+        (folder / "a.png").write_bytes(b"png")
+        (folder / "report.md").write_text("# r")
+    assert s3.list_keys("half/") == ["half/report/a.png", "half/report/report.md"]
+
+
+def test_unusable_stores_are_refused_in_one_line(
+    s3: S3Server, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from aesweep.cli import main
+
+    spec = tmp_path / "space.yaml"
+    spec.write_text(spec_text("nobucket"))
+    for args, message in [
+        (["run", str(spec), "--storage-path", "s3://no-such-bucket/res"], "no bucket"),
+        (["run", str(spec), "--storage-path", "s3://"], "no bucket given"),
+        (["status", f"s3://{BUCKET}/nothing/here"], "no such folder"),
+    ]:
+        with pytest.raises(SystemExit) as exit_info:
+            main(args)
+        assert exit_info.value.code == 2, args
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+        assert_no_secret(s3, err)
+
+
+# ---------------------------------------------------------------------------
+# Whole sweeps on a real Ray cluster writing to the bucket
+
+
+@pytest.fixture(scope="module")
+def cluster(s3: S3Server) -> Iterator[LocalCluster]:
+    c = LocalCluster(Path("/tmp") / f"aesweep-ray-s3-{os.getpid()}", env=s3.env)
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
+def run_cli(
+    cluster: LocalCluster, *args: str, cwd: Path, address: bool = True, timeout: float = 600
+) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "aesweep.cli", *args]
+    if address:
+        cmd += ["--address", cluster.address]
+    return subprocess.run(
+        cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=cluster.client_env
+    )
+
+
+@pytest.mark.slow
+def test_smoke_sweep_on_s3_then_status_export_report_and_the_baseline_cache(
+    s3: S3Server, cluster: LocalCluster, tmp_path: Path
+) -> None:
+    (tmp_path / "space.yaml").write_text(spec_text("smoke"))
+    url = f"s3://{BUCKET}/res"
+    proc = run_cli(cluster, "run", "space.yaml", "--storage-path", url, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
+    assert list(tmp_path.iterdir()) == [tmp_path / "space.yaml"]  # nothing went to ./s3:
+    keys = s3.list_keys("res/")
+    for name in ("spec.yaml", "summary.json", "best.yaml", "optuna.journal"):
+        assert f"res/smoke/{name}" in keys, name
+    assert any(k.startswith("res/smoke/scenario-0/") and k.endswith("/result.json") for k in keys)
+    (baseline,) = [k for k in keys if k.startswith("res/baselines/")]
+    summary = json.loads(s3.read("res/smoke/summary.json"))
+    assert summary["status_counts"] == {"TERMINATED": 3}
+    meta = json.loads(s3.read("res/smoke/scenario-0.baseline.json"))
+    assert meta["cache_hit"] is False and baseline == f"res/baselines/{meta['key']}.json"
+
+    status = run_cli(cluster, "status", f"{url}/smoke", cwd=tmp_path, address=False)
+    assert status.returncode == 0, status.stderr[-2000:]
+    assert status.stdout.count("TERMINATED") == 3
+    export = run_cli(
+        cluster, "export", f"{url}/smoke", "--out", f"s3://{BUCKET}/out/best.yaml",
+        cwd=tmp_path, address=False,
+    )  # fmt: skip
+    assert export.returncode == 0, export.stderr[-2000:]
+    exported = yaml.safe_load(s3.read("out/best.yaml"))
+    assert exported == yaml.safe_load(s3.read("res/smoke/best.yaml"))
+    report = run_cli(cluster, "report", f"{url}/smoke", cwd=tmp_path, address=False)
+    assert report.returncode == 0, report.stderr[-2000:]
+    report_keys = s3.list_keys("res/smoke/report/")
+    assert "res/smoke/report/report.md" in report_keys
+    assert "res/smoke/report/trials.jsonl" in report_keys
+    assert sum(k.endswith(".png") for k in report_keys) >= 3
+    assert b"| rank" in s3.read("res/smoke/report/report.md")
+
+    # The store's journal is the whole study: it opens once downloaded.
+    study = downloaded_study(s3, "res/smoke/optuna.journal", "smoke.scenario-0", tmp_path)
+    assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 3
+
+    # confirm: the top config on fresh seeds, its runs and summary in the store too.
+    confirmed = run_cli(
+        cluster, "confirm", f"{url}/smoke", "--top", "1", "--seeds", "2", "--episodes", "6",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert confirmed.returncode == 0, confirmed.stdout[-2000:] + confirmed.stderr[-3000:]
+    confirmation = json.loads(s3.read("res/smoke/summary.json"))["confirmed"]
+    assert confirmation["finished"] and confirmation["seeds"] == 2
+    assert s3.read("res/smoke/best.yaml").startswith(b"# best confirmed config")
+    assert any(k.startswith("res/smoke/confirm/") for k in s3.list_keys("res/smoke/"))
+    # One trial's result straight to the bucket.
+    trial = run_cli(
+        cluster, "trial", str(REPO / "configs" / "tiny.yaml"), "--out", f"s3://{BUCKET}/one",
+        cwd=tmp_path, address=False,
+    )  # fmt: skip
+    assert trial.returncode == 0, trial.stderr[-2000:]
+    assert json.loads(s3.read("one/result.json"))["arm"] == "ae"
+
+    # A second sweep of the same scenario takes the baseline from the store's cache.
+    (tmp_path / "again.yaml").write_text(spec_text("again", samples=1))
+    again = run_cli(cluster, "run", "again.yaml", "--storage-path", url, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert json.loads(s3.read("res/again/scenario-0.baseline.json"))["cache_hit"] is True
+    assert "cached" in again.stdout
+    outputs = (proc, status, export, report, confirmed, trial, again)
+    assert_no_secret(s3, *[p.stdout + p.stderr for p in outputs])
+
+
+@pytest.mark.slow
+def test_driver_killed_then_resumed_from_s3_elsewhere(
+    s3: S3Server, cluster: LocalCluster, tmp_path: Path
+) -> None:
+    (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
+    url = f"s3://{BUCKET}/kill"
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
+    cmd += ["--address", cluster.address]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=cluster.client_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+    def finished() -> list[str]:
+        keys = s3.list_keys("kill/crash/scenario-0/")
+        return [k for k in keys if "/checkpoint_" in k and k.endswith("/result.json")]
+
+    deadline = time.time() + 400
+    while time.time() < deadline and len(finished()) < 2:
+        assert proc.poll() is None, "the sweep ended before it was killed"
+        time.sleep(0.5)
+    done = {k: s3.read(k) for k in finished()}
+    assert len(done) >= 2
+    proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
+    proc.wait(timeout=60)
+    # Resume as from another machine: the driver's local copy of the journal is gone.
+    mirror = store.local_mirror(store.StorePath("s3://", f"{BUCKET}/kill/crash"), "optuna")
+    for file in mirror.iterdir():
+        file.unlink()
+
+    resumed = run_cli(cluster, "resume", f"{url}/crash", cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    summary = json.loads(s3.read("kill/crash/summary.json"))
+    assert summary["status_counts"] == {"TERMINATED": 4}
+    for key, data in done.items():
+        assert s3.read(key) == data  # finished trials were not run again
+    study = downloaded_study(s3, "kill/crash/optuna.journal", "crash.scenario-0", tmp_path)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert not [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING]
+    tune_params = sorted(json.dumps(t["params"], sort_keys=True) for t in summary["trials"])
+    optuna_params = sorted(json.dumps(t.params, sort_keys=True) for t in complete)
+    assert optuna_params == tune_params  # the same trials, no duplicates, none lost
+    assert_no_secret(s3, resumed.stdout, resumed.stderr)
