@@ -17,7 +17,7 @@ from aesweep.config import ConfigError, TrialConfig, load_trial_config
 from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import format_stat
 from aesweep.results import SweepError, SweepInterrupted
-from aesweep.store import AnyPath
+from aesweep.store import AnyPath, StoreError
 
 
 class UsageError(Exception):
@@ -158,8 +158,19 @@ def summary_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def check_backend_installed(config: TrialConfig) -> None:
+    """Refuse before anything runs when the config's env backend is not installed here."""
+    if config.scenario.backend == "envpool":
+        from aesweep.env import envpool_missing
+
+        problem = envpool_missing()
+        if problem:
+            raise UsageError(problem)
+
+
 def cmd_trial(args: argparse.Namespace) -> int:
     config = _trial_config(args)
+    check_backend_installed(config)
     out = local_path(args.out, "--out")
     result_path = out / "result.json"
     if result_path.exists() and not args.force:
@@ -210,7 +221,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _experiment_dir(path: str) -> AnyPath:
+    from aesweep.store import StorePath, missing_bucket
+
     exp_dir = local_path(path, "sweep folder")
+    if isinstance(exp_dir, StorePath) and (problem := missing_bucket(exp_dir)):
+        raise UsageError(f"{exp_dir}: {problem}")
     if not exp_dir.exists():
         raise UsageError(f"{exp_dir}: no such folder; give DIR/NAME of a sweep")
     if not exp_dir.is_dir():
@@ -290,6 +305,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if search:
         data["search"] = search
     spec = sweep_spec_from_dict(data, Path(args.space).stem)
+    check_backend_installed(spec.trial)
     storage = local_path(args.storage_path, "--storage-path").absolute()
     check_writable_dir(storage, "--storage-path")
     exp_dir = storage / spec.name
@@ -325,6 +341,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
     from aesweep import results
 
     spec = results.load_experiment_spec(exp_dir)
+    check_backend_installed(spec.trial)
     finished = all(results.scenario_finished(spec, exp_dir, i) for i in range(len(spec.scenarios)))
     if finished and (exp_dir / "summary.json").exists():
         print(f"{exp_dir}: the sweep already finished; nothing to resume")
@@ -343,7 +360,8 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment).absolute()
     from aesweep import confirm, results
 
-    results.load_experiment_spec(exp_dir)  # a bad folder is refused before Ray starts
+    # A bad folder is refused before Ray starts.
+    check_backend_installed(results.load_experiment_spec(exp_dir).trial)
     done = confirm.load_confirmation(exp_dir)
     if done is not None and all(v is None for v in (args.top, args.seeds, args.episodes)):
         print(f"{exp_dir}: the confirmation already finished ({confirm.describe(done)})")
@@ -436,7 +454,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.out:
         from aesweep.jsonio import write_text_atomic
 
-        write_text_atomic(local_path(args.out, "--out"), text)
+        out = local_path(args.out, "--out")
+        if out.is_dir():
+            raise UsageError(f"--out {out}: is a folder; give a file name")
+        check_writable_dir(out.parent, "--out")
+        write_text_atomic(out, text)
         print(f"wrote {len(configs)} config(s) to {args.out}")
     else:
         sys.stdout.write(text)
@@ -543,10 +565,11 @@ def main(argv: list[str] | None = None) -> int:
             _fail(2, f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
     try:
         return int(args.func(args))
-    except (ConfigError, UsageError) as err:
+    except (ConfigError, UsageError, StoreError) as err:
         _fail(2, str(err))
-    except OSError as err:  # a full disk, an unwritable folder: say which file
-        _fail(1, f"{err.strerror or err}: {err.filename}" if err.filename else str(err))
+    except OSError as err:  # a full disk, an unwritable folder, a store gone: say which
+        text = f"{err.strerror or err}: {err.filename}" if err.filename else str(err)
+        _fail(1, " ".join(text.split()))  # one line (S3 errors come in several)
     except KeyboardInterrupt:
         _fail(130, "interrupted")
     except SweepInterrupted as err:

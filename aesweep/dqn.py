@@ -168,7 +168,7 @@ def train_dqn(
 
     def snapshot() -> dict[str, Any]:
         return {
-            "format": 1,
+            "format": 2,  # 2: size and pos per agent (lists); 1 (ints) is read too
             "online": detached(online),
             "target": detached(target),
             "adam": adam.state_dict(),

@@ -119,14 +119,20 @@ ENVPOOL_ENV_IDS = ("LunarLander-v3",)
 
 
 def envpool_problem(env_id: str) -> str | None:
-    """Why ``backend: envpool`` cannot run ``env_id`` here, or None when it can."""
+    """Why ``backend: envpool`` does not fit ``env_id``, or None when it does."""
     if env_id not in ENVPOOL_ENV_IDS:
         return (
             f"envpool is checked for {', '.join(ENVPOOL_ENV_IDS)} only, not {env_id!r}; "
             "use backend: gymnasium"
         )
+    return None
+
+
+def envpool_missing() -> str | None:
+    """Why EnvPool cannot run here (not installed), or None. Checked before a run starts,
+    not when a config is read: a sweep that ran on EnvPool stays readable without it."""
     if importlib.util.find_spec("envpool") is None:
-        return "envpool is not installed: pip install 'aesweep[envpool]', or use gymnasium"
+        return "scenario.backend: envpool is not installed here: pip install 'aesweep[envpool]'"
     return None
 
 
@@ -224,15 +230,20 @@ class NoiseRows:
 class EnvPoolEnvs:
     """K EnvPool environments stepped in one call (synchronous, one thread).
 
-    EnvPool seeds environment i with ``base + i`` from one base seed, drawn from agent 0's
-    ``reset`` stream; each agent's noise still comes from its own ``noise`` stream. An
-    episode that ends is reset by the environment's *next* step, whose action is ignored
-    and whose row is the reset observation, not a transition: ``step`` reports those
-    agents apart, so they enter no replay and count no env step.
+    Agent k's environment is seeded by ``int_seed(seeds[k], reset)`` (EnvPool takes one
+    seed per environment) and its noise comes from its own ``noise`` stream, as in
+    gymnasium. An episode that ends is reset by the environment's *next* step, whose
+    action is ignored and whose row is the reset observation, not a transition: ``step``
+    reports those agents apart, so they enter no replay and count no env step. (The
+    lockstep counter that schedules learning and ``budget.max_env_steps`` counts that
+    step, so under a step cap an EnvPool agent gets one real step fewer per episode.)
     """
 
     def __init__(self, scenario: ScenarioConfig, seeds: list[int], noise: str, reset: str):
-        import envpool
+        try:
+            import envpool
+        except ImportError:  # a cluster node without it: say so in the trial's error
+            raise RuntimeError(envpool_missing()) from None
 
         self._make = lambda seed: envpool.make(
             scenario.env_id,
@@ -244,13 +255,10 @@ class EnvPoolEnvs:
         )
         self.seeds, self.reset_name = seeds, reset
         self.k = len(seeds)
-        self.pool = self._make(self._base(int_seed(seeds[0], reset)))
+        self.pool = self._make([int_seed(s, reset) for s in seeds])
         obs_dim = int(self.pool.observation_space.shape[0])
         self.noise = NoiseRows(scenario.obs_noise_std, [stream(s, noise) for s in seeds], obs_dim)
         self.all_agents = np.arange(self.k, dtype=np.int32)
-
-    def _base(self, seed: int) -> int:
-        return seed % (2**31 - 1 - self.k)  # EnvPool takes int32 seeds and adds i
 
     def _noisy(self, obs: np.ndarray, agents: np.ndarray) -> np.ndarray:
         noise = self.noise.next()  # drawn for every agent at every pool call
@@ -285,12 +293,18 @@ class EnvPoolEnvs:
         return None  # EnvPool resets them on their next step
 
     def restart(self, agents: list[int], episodes: list[int]) -> np.ndarray:
-        """A new pool seeded by (agent 0's seed, episodes done by all): EnvPool cannot
-        reseed one environment, so a resumed trial restarts every environment."""
-        self.pool.close()
-        self.pool = self._make(self._base(resume_reset_seed(self.seeds[0], sum(episodes))))
+        """Resets seeded by (seed, episodes done), per agent, as gymnasium's restart.
+
+        EnvPool cannot reseed one environment, so this makes a new pool (an agent not
+        restarting gets its first seed again; it is retired and never steps)."""
         done = dict(zip(agents, episodes, strict=True))
-        self.noise.reseed([resume_reset_seed(s, done.get(k, 0)) for k, s in enumerate(self.seeds)])
+        seeds = [
+            resume_reset_seed(s, done[k]) if k in done else int_seed(s, self.reset_name)
+            for k, s in enumerate(self.seeds)
+        ]
+        self.pool.close()
+        self.pool = self._make(seeds)
+        self.noise.reseed(seeds)
         return self.reset_all()[agents]
 
     def close(self) -> None:

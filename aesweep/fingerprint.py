@@ -27,7 +27,9 @@ BASELINE_MODULES = (
 )
 # A trial's result depends on these too.
 TRIAL_MODULES = (*BASELINE_MODULES, "autoencoder")
-LIBRARIES = ("torch", "numpy", "scipy", "gymnasium", "box2d", "envpool")
+LIBRARIES = ("torch", "numpy", "scipy", "gymnasium", "box2d")
+# Only for runs on that backend: installing EnvPool must not change gymnasium runs' keys.
+BACKEND_LIBRARIES = {"gymnasium": (), "envpool": ("envpool",)}
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -42,6 +44,11 @@ def source_fingerprint(modules: tuple[str, ...], package_dir: Path = PACKAGE_DIR
     return digest.hexdigest()
 
 
+def libraries(backend: str = "gymnasium") -> tuple[str, ...]:
+    """The libraries a run on ``backend`` depends on."""
+    return LIBRARIES + BACKEND_LIBRARIES[backend]
+
+
 def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str]:
     """Installed versions, read from package metadata (nothing is imported)."""
     out = {}
@@ -53,10 +60,12 @@ def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str]:
     return out
 
 
-def baseline_fingerprint(package_dir: Path = PACKAGE_DIR) -> dict[str, object]:
+def baseline_fingerprint(
+    package_dir: Path = PACKAGE_DIR, backend: str = "gymnasium"
+) -> dict[str, object]:
     return {
         "source_sha256": source_fingerprint(BASELINE_MODULES, package_dir),
-        "libraries": library_versions(),
+        "libraries": library_versions(libraries(backend)),
     }
 
 
@@ -67,9 +76,11 @@ def result_key(config_data: dict[str, object], package_dir: Path = PACKAGE_DIR) 
     """
     import json
 
+    scenario = config_data.get("scenario")
+    backend = scenario.get("backend", "gymnasium") if isinstance(scenario, dict) else "gymnasium"
     key = {
         "config": config_data,
         "source_sha256": source_fingerprint(TRIAL_MODULES, package_dir),
-        "libraries": library_versions(),
+        "libraries": library_versions(libraries(backend)),
     }
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]

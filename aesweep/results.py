@@ -55,8 +55,9 @@ def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> s
     """What a baseline depends on: scenario, DQN, budget, metrics, seeds, and the code.
 
     ``code`` (default :func:`aesweep.fingerprint.baseline_fingerprint`): the source of
-    every module the baseline's result depends on, and the torch, numpy, gymnasium and
-    Box2D versions, so a changed DQN never reuses a stale baseline.
+    every module the baseline's result depends on, and the torch, numpy, scipy, gymnasium
+    and Box2D versions (and EnvPool's for that backend), so a changed DQN never reuses a
+    stale baseline.
     """
     from aesweep.fingerprint import baseline_fingerprint
 
@@ -68,7 +69,7 @@ def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> s
         "metrics": data["metrics"],
         "seeds": trial.seed_list,
         "version": aesweep.__version__,
-        "code": code if code is not None else baseline_fingerprint(),
+        "code": code if code is not None else baseline_fingerprint(backend=trial.scenario.backend),
     }
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
     return digest[:20]

@@ -84,6 +84,10 @@ _NOT_SEARCHABLE = {
         "easiest task. List the values under 'scenarios' to compare them"
     ),
     "scenario.env_id": "the environment is the task; run one sweep per environment",
+    "scenario.backend": (
+        "the env backend is part of the task (EnvPool is its own generator); set it in "
+        "the fixed part and run one sweep per backend"
+    ),
     "arm": "a sweep searches the ae arm; the baseline runs beside it ('baseline: true')",
     "seed": "seeds pair each trial with its baseline; set 'seed' in the fixed part",
     "seeds": "the number of seeds is fixed per sweep so trials are comparable",

@@ -52,8 +52,18 @@ def location(value: str, what: str) -> Path | StorePath:
             f"{what} {value}: {scheme}:// storage is not supported; give s3://BUCKET/PREFIX, "
             "or a local or NFS-mounted folder (every node of a cluster must see it)"
         )
-    if not rest.strip("/"):
+    bucket = rest.split("/", 1)[0]
+    if not bucket:
         raise StoreError(f"{what} {value}: no bucket given; give s3://BUCKET/PREFIX")
+    if "@" in bucket or ":" in bucket or "?" in rest or "#" in rest:
+        # Never echo it: it may hold credentials (s3://KEY:SECRET@bucket/...).
+        raise StoreError(
+            f"{what}: an s3:// location is s3://BUCKET/PREFIX, with no credentials, port or "
+            "options in it; give credentials and the endpoint in the environment "
+            "(AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_ENDPOINT_URL)"
+        )
+    if "//" in rest.rstrip("/"):
+        raise StoreError(f"{what} {value}: an empty folder name ('//') in the path")
     return StorePath(f"{scheme}://", rest)
 
 
@@ -64,7 +74,7 @@ def _filesystem(scheme: str, bucket: str) -> Any:
         # from_uri reads the region, AWS_ENDPOINT_URL and the credentials chain.
         fs, _ = pyarrow.fs.FileSystem.from_uri(f"{scheme}{bucket}")
     except (OSError, ValueError) as error:
-        raise StoreError(f"{scheme}{bucket}: cannot open the store: {error}") from None
+        raise StoreError(f"{scheme}{bucket}: cannot open the store: {_one_line(error)}") from None
     return fs
 
 
@@ -74,9 +84,13 @@ _FILESYSTEMS: dict[tuple[str, str], Any] = {}
 class StorePath:
     """A file or folder in an object store, addressed like a ``Path`` (see the module)."""
 
-    def __init__(self, scheme: str, path: str) -> None:
+    def __init__(self, scheme: str, path: str, known_type: Any = None) -> None:
         self.scheme = scheme  # "s3://"
         self.path = path.strip("/")  # "bucket/key/parts"
+        self._known_type = known_type  # from the listing that found it (saves a request)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"scheme": self.scheme, "path": self.path, "_known_type": None}
 
     # -- naming ------------------------------------------------------------------------
 
@@ -128,6 +142,8 @@ class StorePath:
     def _type(self) -> Any:
         import pyarrow.fs
 
+        if self._known_type is not None:
+            return self._known_type
         info = self.fs.get_file_info(self.path)
         if info.type == pyarrow.fs.FileType.NotFound and "/" not in self.path:
             return pyarrow.fs.FileType.Directory  # a bucket, empty or not
@@ -153,7 +169,7 @@ class StorePath:
 
         selector = pyarrow.fs.FileSelector(self.path, allow_not_found=True)
         for info in sorted(self.fs.get_file_info(selector), key=lambda i: i.path):
-            yield StorePath(self.scheme, info.path)
+            yield StorePath(self.scheme, info.path, info.type)
 
     def glob(self, pattern: str) -> Iterator[StorePath]:
         """Matches of ``pattern`` (``*`` and ``?`` within one level; no ``**``)."""
@@ -195,10 +211,11 @@ class StorePath:
             if not missing_ok:
                 raise
 
-    def upload(self, local: Path) -> None:
-        """Copy a local file or folder here."""
+    def upload(self, local: Path, last: str = "report.md") -> None:
+        """Copy a local file or folder here, a file named ``last`` after the others (so
+        a reader who finds the new report.md finds the plots it shows)."""
         if local.is_dir():
-            for child in sorted(local.iterdir()):
+            for child in sorted(local.iterdir(), key=lambda c: (c.name == last, c.name)):
                 (self / child.name).upload(child)
         else:
             self.write_bytes(local.read_bytes())
@@ -222,19 +239,36 @@ def _one_line(error: BaseException) -> str:
     return " ".join(str(error).split())[:300]
 
 
-def check_store(path: StorePath) -> str | None:
-    """Why sweeps cannot be written under ``path`` (no bucket, no access), or None."""
+def missing_bucket(path: StorePath) -> str | None:
+    """ "no bucket ..." when ``path``'s bucket does not exist, else None."""
     import pyarrow.fs
 
     bucket = path.path.split("/", 1)[0]
     try:
         info = path.fs.get_file_info(bucket)
-        if info.type == pyarrow.fs.FileType.NotFound:
-            return f"no bucket {bucket!r} there; create it first"
-        probe = path / ".aesweep-write-check"
+    except (OSError, ValueError) as error:
+        raise StoreError(f"{path}: cannot reach the store: {_one_line(error)}") from None
+    if info.type == pyarrow.fs.FileType.NotFound:
+        return f"no bucket {bucket!r} there; create it first"
+    return None
+
+
+def check_store(path: StorePath) -> str | None:
+    """Why files cannot be written under ``path`` (no bucket, no access), or None.
+
+    The write check goes where it leaves no trace: into ``path`` or its parent when
+    they exist already (deleting an object's last sibling makes S3 keep an empty
+    folder marker).
+    """
+    try:
+        problem = missing_bucket(path)
+        if problem:
+            return problem
+        folder = path if path.exists() or not path.parent.exists() else path.parent
+        probe = folder / f".aesweep-write-check-{os.getpid()}"
         probe.write_bytes(b"")
         probe.unlink(missing_ok=True)
-    except (OSError, StoreError) as error:
+    except (OSError, ValueError) as error:
         return f"cannot write there: {_one_line(error)}"
     return None
 
@@ -274,14 +308,22 @@ def local_folder(path: AnyPath) -> Iterator[Path]:
 
 
 def local_mirror(path: StorePath, purpose: str) -> Path:
-    """A fixed local folder for ``path``'s working copies (the Optuna journal).
+    """A local folder of this user's for ``path``'s working copies (the Optuna journal).
 
-    Fixed, not fresh, because Tune pickles the searcher with the journal's local path
-    and a resume on this machine must find it there again.
+    ``$TMPDIR/aesweep-store-UID/HASH/PURPOSE``, HASH over the endpoint and the URI: the
+    same for every run of this sweep on this machine (a resume here finds its journal),
+    private to the user (0700, checked: another user could otherwise edit a journal
+    that is then copied into the bucket).
     """
     import hashlib
 
-    digest = hashlib.sha256(str(path).encode()).hexdigest()[:16]
-    folder = Path(tempfile.gettempdir()) / "aesweep-store" / digest / purpose
+    endpoint = os.environ.get("AWS_ENDPOINT_URL", "")
+    digest = hashlib.sha256(f"{endpoint}\0{path}".encode()).hexdigest()[:16]
+    root = Path(tempfile.gettempdir()) / f"aesweep-store-{os.getuid()}"
+    root.mkdir(mode=0o700, exist_ok=True)
+    info = root.stat()
+    if info.st_uid != os.getuid() or info.st_mode & 0o077:
+        raise StoreError(f"{root}: not this user's private folder (owner or mode); remove it")
+    folder = root / digest / purpose
     folder.mkdir(parents=True, exist_ok=True)
     return folder

@@ -300,20 +300,43 @@ def journal_file(exp_dir: AnyPath) -> Path:
 
 
 def pull_journal(exp_dir: AnyPath) -> None:
-    """Make the local journal the store's copy (none there: no local one either)."""
-    if isinstance(exp_dir, StorePath):
-        remote, local = exp_dir / JOURNAL_FILE, journal_file(exp_dir)
-        if remote.is_file():
-            remote.download(local)
-        else:
-            local.unlink(missing_ok=True)
+    """Make the local journal the store's copy, before a driver starts on the sweep.
+
+    No copy in the store: a new sweep (a local one left by an earlier sweep of the same
+    URI is removed), unless a scenario has started already (its Tune state is there),
+    when the local journal is the only copy and is kept (and copied up), or the sweep
+    cannot go on and is refused.
+    """
+    if not isinstance(exp_dir, StorePath):
+        return
+    remote, local = exp_dir / JOURNAL_FILE, journal_file(exp_dir)
+    if remote.is_file():
+        remote.download(local)
+        return
+    started = any((p / "tuner.pkl").exists() for p in exp_dir.glob("scenario-*"))
+    if not started:
+        local.unlink(missing_ok=True)
+    elif local.is_file():
+        push_journal(exp_dir)
+    else:
+        raise SweepError(
+            f"{exp_dir}: its Tune state is there but its Optuna journal is neither there "
+            f"nor at {local}; the study cannot be restored"
+        )
 
 
 def push_journal(exp_dir: AnyPath) -> None:
-    """Copy the local journal to the store (one upload: the copy there is never half)."""
+    """Copy the local journal to the store (one upload: the copy there is never half).
+
+    A failed upload is reported and the sweep goes on: the next copy catches up.
+    """
     local = journal_file(exp_dir)
     if isinstance(exp_dir, StorePath) and local.is_file():
-        (exp_dir / JOURNAL_FILE).write_bytes(local.read_bytes())
+        try:
+            (exp_dir / JOURNAL_FILE).write_bytes(local.read_bytes())
+        except OSError as error:
+            message = " ".join(str(error).split())[:300]
+            print(f"aesweep: warning: could not copy the Optuna journal: {message}", flush=True)
 
 
 def journal_storage(exp_dir: AnyPath) -> optuna.storages.BaseStorage:
@@ -364,6 +387,7 @@ def _make_tuner_parts(
     )
     if isinstance(exp_dir, StorePath):
         searcher.journal_home = exp_dir
+        push_journal(exp_dir)  # the new study, before Tune saves a state that names it
     limited: Searcher = ConcurrencyLimiter(searcher, max_concurrent=spec.search.max_concurrent)
     computes_baseline = spec.baseline and baseline is None
     if computes_baseline:

@@ -374,7 +374,13 @@ def main() -> None:
             sb3_runs.append(sb3)
         if "envpool" in backends:
             envpool_runs.append(raw_envpool_rate(30_000) or 0.0)
-        rounds.append([aesweep_rate(k, args.steps, arm, 12, backend) for backend, k, arm in cases])
+        # Odd rounds run the rows in reverse, so drift within a round is not read as a
+        # difference between rows.
+        order = list(range(len(cases)))[:: 1 if len(rounds) % 2 == 0 else -1]
+        measured = {
+            i: aesweep_rate(cases[i][1], args.steps, cases[i][2], 12, cases[i][0]) for i in order
+        }
+        rounds.append([measured[i] for i in range(len(cases))])
         raw_runs.append(raw_env_rate_fresh(30_000, cpu))
     figures["raw_env_runs"] = raw_runs
     figures["sb3_runs"] = sb3_runs
@@ -412,8 +418,13 @@ def main() -> None:
         }
         if sb3_runs:
             row["vs_sb3"] = float(np.median([r / b for r, b in zip(rates, sb3_runs, strict=True)]))
+        if backend == "envpool":  # against EnvPool's own raw rate, measured in the same round
+            pairs = zip(rates, envpool_runs, strict=True)
+            row["vs_raw_envpool"] = float(np.median([r / b for r, b in pairs]))
         rows.append(row)
         ratios = f"{row['vs_raw_env']:.1%} of raw gymnasium env"
+        if "vs_raw_envpool" in row:
+            ratios += f", {row['vs_raw_envpool']:.1%} of raw EnvPool"
         if sb3_runs:
             ratios += f", {row['vs_sb3']:.1f}x SB3"
         label = f"{backend} K={k:>2} {arm}" + (" latent 12" if arm == "ae" else "")

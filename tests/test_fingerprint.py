@@ -81,3 +81,13 @@ def test_library_versions_are_in_the_key() -> None:
     code = baseline_fingerprint()
     other = {**code, "libraries": {**versions, "numpy": "0.0.1"}}
     assert baseline_key(TrialConfig(), other) != baseline_key(TrialConfig(), code)
+
+
+def test_envpool_version_is_in_the_keys_of_envpool_runs_only() -> None:
+    from aesweep.fingerprint import result_key
+
+    envpool = TrialConfig.from_dict({"scenario": {"backend": "envpool"}})
+    assert "envpool" in baseline_fingerprint(backend="envpool")["libraries"]  # type: ignore[operator]
+    assert "envpool" not in baseline_fingerprint()["libraries"]  # type: ignore[operator]
+    assert baseline_key(envpool) != baseline_key(TrialConfig())
+    assert result_key(envpool.to_dict()) != result_key(TrialConfig().to_dict())

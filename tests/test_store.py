@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -166,10 +167,15 @@ def test_unusable_stores_are_refused_in_one_line(
 
     spec = tmp_path / "space.yaml"
     spec.write_text(spec_text("nobucket"))
+    secret = s3.env["AWS_SECRET_ACCESS_KEY"]
     for args, message in [
         (["run", str(spec), "--storage-path", "s3://no-such-bucket/res"], "no bucket"),
         (["run", str(spec), "--storage-path", "s3://"], "no bucket given"),
+        (["run", str(spec), "--storage-path", f"s3://{BUCKET}//res"], "empty folder name"),
+        (["status", f"s3://AKIAX:{secret}@{BUCKET}/res/x"], "with no credentials"),
         (["status", f"s3://{BUCKET}/nothing/here"], "no such folder"),
+        (["status", "s3://no-such-bucket/res/x"], "no bucket"),
+        (["report", "s3://no-such-bucket/res/x"], "no bucket"),
     ]:
         with pytest.raises(SystemExit) as exit_info:
             main(args)
@@ -192,15 +198,26 @@ def cluster(s3: S3Server) -> Iterator[LocalCluster]:
         c.stop()
 
 
+def driver_env(cluster: LocalCluster, machine: Path) -> dict[str, str]:
+    """The client's environment, with its own TMPDIR standing for its machine's disk
+    (where a store sweep's local journal lives)."""
+    machine.mkdir(parents=True, exist_ok=True)
+    return {**cluster.client_env, "TMPDIR": str(machine)}
+
+
 def run_cli(
-    cluster: LocalCluster, *args: str, cwd: Path, address: bool = True, timeout: float = 600
+    cluster: LocalCluster,
+    *args: str,
+    cwd: Path,
+    address: bool = True,
+    timeout: float = 600,
+    machine: str = "machine-a",
 ) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "aesweep.cli", *args]
     if address:
         cmd += ["--address", cluster.address]
-    return subprocess.run(
-        cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=cluster.client_env
-    )
+    env = driver_env(cluster, cwd / machine)
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
 @pytest.mark.slow
@@ -211,7 +228,8 @@ def test_smoke_sweep_on_s3_then_status_export_report_and_the_baseline_cache(
     url = f"s3://{BUCKET}/res"
     proc = run_cli(cluster, "run", "space.yaml", "--storage-path", url, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
-    assert list(tmp_path.iterdir()) == [tmp_path / "space.yaml"]  # nothing went to ./s3:
+    # Nothing went to ./s3: (machine-a is the driver's temporary folder).
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["machine-a", "space.yaml"]
     keys = s3.list_keys("res/")
     for name in ("spec.yaml", "summary.json", "best.yaml", "optuna.journal"):
         assert f"res/smoke/{name}" in keys, name
@@ -230,6 +248,10 @@ def test_smoke_sweep_on_s3_then_status_export_report_and_the_baseline_cache(
         cwd=tmp_path, address=False,
     )  # fmt: skip
     assert export.returncode == 0, export.stderr[-2000:]
+    refused = run_cli(
+        cluster, "export", f"{url}/smoke", "--out", f"s3://{BUCKET}", cwd=tmp_path, address=False
+    )
+    assert refused.returncode == 2 and "is a folder" in refused.stderr, refused.stderr[-2000:]
     exported = yaml.safe_load(s3.read("out/best.yaml"))
     assert exported == yaml.safe_load(s3.read("res/smoke/best.yaml"))
     report = run_cli(cluster, "report", f"{url}/smoke", cwd=tmp_path, address=False)
@@ -283,7 +305,7 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
     proc = subprocess.Popen(
         cmd,
         cwd=tmp_path,
-        env=cluster.client_env,
+        env=driver_env(cluster, tmp_path / "machine-a"),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -300,12 +322,9 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
     assert len(done) >= 2
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
-    # Resume as from another machine: the driver's local copy of the journal is gone.
-    mirror = store.local_mirror(store.StorePath("s3://", f"{BUCKET}/kill/crash"), "optuna")
-    for file in mirror.iterdir():
-        file.unlink()
-
-    resumed = run_cli(cluster, "resume", f"{url}/crash", cwd=tmp_path)
+    # Resume from another machine: machine-a's disk (its local journal) is gone.
+    shutil.rmtree(tmp_path / "machine-a")
+    resumed = run_cli(cluster, "resume", f"{url}/crash", cwd=tmp_path, machine="machine-b")
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     summary = json.loads(s3.read("kill/crash/summary.json"))
     assert summary["status_counts"] == {"TERMINATED": 4}
@@ -318,3 +337,42 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
     optuna_params = sorted(json.dumps(t.params, sort_keys=True) for t in complete)
     assert optuna_params == tune_params  # the same trials, no duplicates, none lost
     assert_no_secret(s3, resumed.stdout, resumed.stderr)
+
+
+@pytest.mark.slow
+def test_driver_killed_while_the_baseline_holds_the_others_then_resumed(
+    s3: S3Server, cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """Killed before Optuna suggested anything: the study the Tune state names is in the
+    store all the same, and the sweep resumes from another machine."""
+    text = spec_text("hold", samples=2, concurrent=2, episodes=12)
+    text += "objective: {metric: gain, mode: max}\n"  # waits for the baseline
+    (tmp_path / "space.yaml").write_text(text)
+    url = f"s3://{BUCKET}/hold"
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
+    cmd += ["--address", cluster.address]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=driver_env(cluster, tmp_path / "machine-a"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 300
+    while time.time() < deadline and not any(
+        "/checkpoint_" in k for k in s3.list_keys("hold/hold/scenario-0/")
+    ):
+        assert proc.poll() is None, "the sweep ended before it was killed"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    study = downloaded_study(s3, "hold/hold/optuna.journal", "hold.scenario-0", tmp_path)
+    assert len(study.trials) <= 1  # killed while (or just after) the baseline ran
+
+    shutil.rmtree(tmp_path / "machine-a")
+    resumed = run_cli(cluster, "resume", f"{url}/hold", cwd=tmp_path, machine="machine-b")
+    assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
+    summary = json.loads(s3.read("hold/hold/summary.json"))
+    assert summary["status_counts"] == {"TERMINATED": 2}
+    study = downloaded_study(s3, "hold/hold/optuna.journal", "hold.scenario-0", tmp_path)
+    assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 2
