@@ -264,7 +264,9 @@ def check_store(path: StorePath) -> str | None:
         problem = missing_bucket(path)
         if problem:
             return problem
-        folder = path if path.exists() or not path.parent.exists() else path.parent
+        # (Not at the bucket's root: a policy may allow only the prefix.)
+        parent_ok = "/" in path.parent.path and path.parent.exists()
+        folder = path.parent if not path.exists() and parent_ok else path
         probe = folder / f".aesweep-write-check-{os.getpid()}"
         probe.write_bytes(b"")
         probe.unlink(missing_ok=True)
