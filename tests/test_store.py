@@ -205,6 +205,15 @@ def driver_env(cluster: LocalCluster, machine: Path) -> dict[str, str]:
     return {**cluster.client_env, "TMPDIR": str(machine)}
 
 
+def start_driver(cluster: LocalCluster, cwd: Path, url: str) -> subprocess.Popen[bytes]:
+    """``aesweep run space.yaml --storage-path URL`` on the cluster from machine-a, to kill."""
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
+    cmd += ["--address", cluster.address]
+    env = driver_env(cluster, cwd / "machine-a")
+    out = subprocess.DEVNULL
+    return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=out, stderr=out)
+
+
 def run_cli(
     cluster: LocalCluster,
     *args: str,
@@ -300,15 +309,7 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
 ) -> None:
     (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
     url = f"s3://{BUCKET}/kill"
-    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
-    cmd += ["--address", cluster.address]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=tmp_path,
-        env=driver_env(cluster, tmp_path / "machine-a"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = start_driver(cluster, tmp_path, url)
 
     def finished() -> list[str]:
         keys = s3.list_keys("kill/crash/scenario-0/")
@@ -345,19 +346,12 @@ def test_driver_killed_while_the_baseline_holds_the_others_then_resumed(
 ) -> None:
     """Killed before Optuna suggested anything: the study the Tune state names is in the
     store all the same, and the sweep resumes from another machine."""
-    text = spec_text("hold", samples=2, concurrent=2, episodes=12)
+    text = spec_text("hold", samples=2, concurrent=2, episodes=30)
     text += "objective: {metric: gain, mode: max}\n"  # waits for the baseline
+    text += "checkpoint_every: 5\n"  # the baseline's first checkpoint: 25 episodes early
     (tmp_path / "space.yaml").write_text(text)
     url = f"s3://{BUCKET}/hold"
-    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
-    cmd += ["--address", cluster.address]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=tmp_path,
-        env=driver_env(cluster, tmp_path / "machine-a"),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = start_driver(cluster, tmp_path, url)
     deadline = time.time() + 300
     while time.time() < deadline and not any(
         "/checkpoint_" in k for k in s3.list_keys("hold/hold/scenario-0/")
@@ -367,7 +361,7 @@ def test_driver_killed_while_the_baseline_holds_the_others_then_resumed(
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
     study = downloaded_study(s3, "hold/hold/optuna.journal", "hold.scenario-0", tmp_path)
-    assert len(study.trials) <= 1  # killed while (or just after) the baseline ran
+    assert study.trials == []  # killed while the baseline ran: nothing suggested yet
 
     shutil.rmtree(tmp_path / "machine-a")
     resumed = run_cli(cluster, "resume", f"{url}/hold", cwd=tmp_path, machine="machine-b")
