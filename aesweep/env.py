@@ -261,8 +261,9 @@ class EnvPoolEnvs:
         self.all_agents = np.arange(self.k, dtype=np.int32)
 
     def _noisy(self, obs: np.ndarray, agents: np.ndarray) -> np.ndarray:
-        noise = self.noise.next()  # drawn for every agent at every pool call
-        return obs if self.noise.std == 0.0 else obs + noise[agents]
+        if self.noise.std == 0.0:
+            return obs
+        return obs + self.noise.next()[agents]  # drawn for every agent at every pool call
 
     def reset_all(self) -> np.ndarray:
         obs, info = self.pool.reset()

@@ -275,10 +275,6 @@ def check_store(path: StorePath) -> str | None:
     return None
 
 
-def is_remote(path: AnyPath) -> bool:
-    return isinstance(path, StorePath)
-
-
 @contextlib.contextmanager
 def local_copy(path: AnyPath) -> Iterator[Path | None]:
     """The file as a local path (downloaded to a temporary folder if remote); None if absent."""

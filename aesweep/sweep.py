@@ -190,7 +190,7 @@ class _OptunaSearch(OptunaSearch):
     def suggest(self, trial_id: str) -> dict[str, Any] | None:
         suggestion = super().suggest(trial_id)
         # The store's journal is never older than the searcher state Tune saves next.
-        if self.journal_home is not None:
+        if self.journal_home is not None and isinstance(suggestion, dict):
             push_journal(self.journal_home)
         return suggestion
 
