@@ -321,6 +321,7 @@ def test_existing_experiment_is_not_overwritten(cluster: LocalCluster, tmp_path:
     assert (exp / "spec.yaml").read_text() == "name: taken\n"
 
 
+@pytest.mark.slow  # with the S3 kill tests; keeps the default suite under 10 min
 def test_fixed_search_seed_repeats_configs_and_metrics(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
@@ -615,6 +616,7 @@ checkpoint_every: 10
         cluster.stop()
 
 
+@pytest.mark.slow  # with the S3 kill tests; keeps the default suite under 10 min
 def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
