@@ -33,6 +33,7 @@ from aesweep.nets import (
     backward_into,
     copy_agents,
     detached,
+    flush_denormals,
     forward_into,
 )
 from aesweep.seeding import BlockStream, stream, torch_generator
@@ -336,7 +337,12 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     adam = StackedAdam(layers, config.lr)
     batches = BlockStream([stream(s, "ae_batches") for s in seeds], config.batch_size, 256)
     n_train = data.train_clean.shape[1]
-    rows = torch.arange(k).unsqueeze(1)
+    # A batch is gathered from the flattened (K·N, obs) sets: agent k's rows start at k·N.
+    offsets = torch.arange(k).unsqueeze(1) * n_train
+    flat_clean = data.train_clean.reshape(k * n_train, obs_dim)
+    flat_noisy = data.train_noisy.reshape(k * n_train, obs_dim)
+    batch_clean = torch.empty(k, config.batch_size, obs_dim)
+    batch_noisy = torch.empty(k, config.batch_size, obs_dim)
     lam = config.contractive_lambda
 
     def val_terms() -> tuple[torch.Tensor, torch.Tensor]:
@@ -356,34 +362,37 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     steps = [0] * k
     running = torch.zeros(k)
     loss_and_grad = LossAndGrad(model, layers, config.batch_size, lam)
-    for step in range(1, config.max_steps + 1):
-        idx = torch.from_numpy((batches.next() * n_train).astype(np.int64))
-        loss, grads = loss_and_grad(data.train_clean[rows, idx], data.train_noisy[rows, idx])
-        adam.apply(grads, None if bool(active.all()) else active)
-        running += loss
-        if step == 1:
-            for i, value in enumerate(loss.tolist()):
-                train_curve[i].append(value)
-        if step % config.eval_every != 0 and step != config.max_steps:
-            continue
-        since = step - max(e[-1] for e in eval_steps)
-        recon, contractive = val_terms()
-        current = recon + lam * contractive if lam else recon
-        improved = (current < best_val) & active
-        best_val = torch.where(improved, current, best_val)
-        copy_agents(best_layers, layers, improved)
-        best_step[improved] = step
-        for i in torch.nonzero(active).flatten().tolist():
-            eval_steps[i].append(step)
-            train_curve[i].append(float(running[i]) / since)
-            val_curve[i].append(float(current[i]))
-            recon_curve[i].append(float(recon[i]))
-            contractive_curve[i].append(float(contractive[i]))
-            steps[i] = step
-        running.zero_()
-        active &= (step - best_step) < config.patience
-        if not active.any():
-            break
+    with flush_denormals():
+        for step in range(1, config.max_steps + 1):
+            idx = torch.from_numpy((batches.next() * n_train).astype(np.int64)).add_(offsets)
+            torch.index_select(flat_clean, 0, idx.view(-1), out=batch_clean.view(-1, obs_dim))
+            torch.index_select(flat_noisy, 0, idx.view(-1), out=batch_noisy.view(-1, obs_dim))
+            loss, grads = loss_and_grad(batch_clean, batch_noisy)
+            adam.apply(grads, None if bool(active.all()) else active)
+            running += loss
+            if step == 1:
+                for i, value in enumerate(loss.tolist()):
+                    train_curve[i].append(value)
+            if step % config.eval_every != 0 and step != config.max_steps:
+                continue
+            since = step - max(e[-1] for e in eval_steps)
+            recon, contractive = val_terms()
+            current = recon + lam * contractive if lam else recon
+            improved = (current < best_val) & active
+            best_val = torch.where(improved, current, best_val)
+            copy_agents(best_layers, layers, improved)
+            best_step[improved] = step
+            for i in torch.nonzero(active).flatten().tolist():
+                eval_steps[i].append(step)
+                train_curve[i].append(float(running[i]) / since)
+                val_curve[i].append(float(current[i]))
+                recon_curve[i].append(float(recon[i]))
+                contractive_curve[i].append(float(contractive[i]))
+                steps[i] = step
+            running.zero_()
+            active &= (step - best_step) < config.patience
+            if not active.any():
+                break
     return PretrainResult(
         model=model,
         layers=best_layers,

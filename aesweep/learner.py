@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from aesweep.nets import Layers, StackedAdam, backward_into, forward_into
+from aesweep.nets import Layers, StackedAdam, backward_into, flush_denormals, forward_into
 
 
 class QLearner:
@@ -64,13 +64,19 @@ class QLearner:
         self.d_acts = [torch.empty(k, b, n) for n in widths]
         self.grads = [torch.empty_like(t) for t in online]
 
-    @torch.no_grad()
     def step(self, rows: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
         """Learn from replay rows ``rows`` (K, B) of ``replay_flat``; return the TD loss (K,).
 
         ``active``: bool (K,); agents outside it get no gradient and keep their
         parameters (None: all agents learn). The returned buffer is reused next step.
+        Subnormals are flushed inside (Adam's moments of dead units: a step took 1.72 ms
+        instead of 1.35 at K = 16), and only inside: the env runs between steps.
         """
+        with flush_denormals():
+            return self._step(rows, active)
+
+    @torch.no_grad()
+    def _step(self, rows: torch.Tensor, active: torch.Tensor | None) -> torch.Tensor:
         torch.index_select(self.replay_flat, 0, rows.view(-1), out=self.batch)
         self.actions.copy_(self.action_col)  # float → long truncates, as .long() does
 

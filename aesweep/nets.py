@@ -9,12 +9,32 @@ whatever K is. A network is a plain list ``[W1, b1, W2, b2, ...]``.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 Layers = list[torch.Tensor]
+
+
+@contextmanager
+def flush_denormals() -> Iterator[None]:
+    """Treat subnormal floats as zero on this thread while inside, then restore the default.
+
+    Adam's first moment of a weight whose gradient has gone to zero (a dead ReLU unit)
+    decays by β₁ each step into the subnormal range, where x86 arithmetic is about 100
+    times slower: in AE pretraining Adam took 0.76 ms a step instead of 0.23. Values that
+    small move no parameter (an update of lr·1e-38/ε is below any weight's last bit), so
+    results stay the same bit for bit (tests/test_autoencoder.py checks). Only for pure
+    tensor work: the env's physics must not run inside.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 @dataclass(frozen=True)

@@ -256,7 +256,7 @@ def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [json.loads(out.strip().splitlines()[-1]) for out in outs]
 
 
-def concurrency(steps: int, rounds: int = 2) -> dict[str, Any]:
+def concurrency(steps: int, backend: str, rounds: int = 2) -> dict[str, Any]:
     """Trial throughput of two K = 16 trials at once (one per core) against one alone.
 
     Alone and pair alternate (alone, pair, alone, pair, ..., alone) and each pair is
@@ -266,6 +266,7 @@ def concurrency(steps: int, rounds: int = 2) -> dict[str, Any]:
     config = {
         "seeds": 16,
         "arm": "baseline",
+        "scenario": {"backend": backend},
         "budget": {"episodes": 100_000, "max_env_steps": steps},
         "metrics": {"eval_episodes": 0},
     }
@@ -283,6 +284,7 @@ def concurrency(steps: int, rounds: int = 2) -> dict[str, Any]:
         # Trials finished per second, two at once (both done at the slower's end) against one.
         ratios.append(2 * one / max(pair))
     return {
+        "backend": backend,
         "steps_per_agent": steps,
         "one_trial_wall_s": alones,
         "two_trials_wall_s": pairs,
@@ -291,11 +293,12 @@ def concurrency(steps: int, rounds: int = 2) -> dict[str, Any]:
     }
 
 
-def full_ae_trial(episodes: int) -> dict[str, Any]:
+def full_ae_trial(episodes: int, backend: str) -> dict[str, Any]:
     """A whole K = 16, latent 12 AE trial (σ_env 0.01): pretraining's share, memory."""
     config = {
         "seeds": 16,
         "arm": "ae",
+        "scenario": {"backend": backend},
         "ae": {"latent_dim": 12},
         "budget": {"episodes": episodes},
         "metrics": {"window": min(100, episodes)},
@@ -303,6 +306,7 @@ def full_ae_trial(episodes: int) -> dict[str, Any]:
     (trial,) = trial_processes([config])
     timing = trial["timing"]
     return {
+        "backend": backend,
         "episodes": episodes,
         "wall_s": timing["wall_s"],
         "ae_wall_s": timing["ae_wall_s"],
@@ -451,22 +455,23 @@ def main() -> None:
             f"AE pretraining, K={row['k']}, latent {row['latent']}, default settings: "
             f"{row['wall_s']:.1f} s (steps per agent {row['steps']})"
         )
-    if args.full_ae_trial:
-        full = full_ae_trial(args.full_ae_trial)
-        figures["full_ae_trial"] = full
+    figures["full_ae_trial"], figures["concurrency"] = [], []
+    for backend in backends if args.full_ae_trial else []:
+        full = full_ae_trial(args.full_ae_trial, backend)
+        figures["full_ae_trial"].append(full)
         print(
-            f"whole AE trial, K=16 latent 12, {full['episodes']} episodes: "
+            f"whole AE trial ({backend}), K=16 latent 12, {full['episodes']} episodes: "
             f"{full['wall_s']:.0f} s, of it AE pretraining {full['ae_wall_s']:.1f} s "
             f"({full['ae_share']:.1%}); {full['agent_steps_per_s']:,.0f} agent-steps/s "
             f"({full['agent_steps_per_s'] / raw:.0%} of raw env); "
             f"peak memory {full['peak_rss_mib']:.0f} MiB"
         )
-    if args.concurrent:
-        pair = concurrency(args.steps)
-        figures["concurrency"] = pair
+    for backend in backends if args.concurrent else []:
+        pair = concurrency(args.steps, backend)
+        figures["concurrency"].append(pair)
         print(
-            f"two K=16 trials at once: {pair['throughput_ratio']:.2f}x the trial throughput "
-            "of one (median of rounds "
+            f"two K=16 trials at once ({backend}): {pair['throughput_ratio']:.2f}x the trial "
+            "throughput of one (median of rounds "
             + ", ".join(f"{r:.2f}x" for r in pair["throughput_ratios"])
             + "; alone "
             + ", ".join(f"{w:.1f} s" for w in pair["one_trial_wall_s"])

@@ -140,7 +140,7 @@ TOO_LARGE = [
     (
         "replay too large",
         "seeds: 64\ndqn: {buffer_size: 10000000}\n" + SPACE,
-        "dqn.buffer_size: a trial would need about 129.2 GiB, more than the 12 GiB",
+        "dqn.buffer_size: a trial would need about 129.0 GiB, more than the 12 GiB",
     ),
     (
         "AE batch too large",

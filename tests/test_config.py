@@ -191,7 +191,7 @@ def test_large_but_plausible_trials_fit() -> None:
     [
         (
             {"seeds": 64, "dqn": {"buffer_size": 10_000_000}},
-            "dqn.buffer_size: a trial would need about 129.2 GiB, more than the 12 GiB one "
+            "dqn.buffer_size: a trial would need about 129.0 GiB, more than the 12 GiB one "
             "trial may use on this 24 GiB machine; most of it is the replay buffer (seeds",
         ),
         (  # the baseline arm has no latent in its replay rows

@@ -1,9 +1,11 @@
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
-from aesweep.nets import StackedAdam, StackedMLP, numpy_views, soft_update
+from aesweep.nets import StackedAdam, StackedMLP, flush_denormals, numpy_views, soft_update
 
 
 def gens(k: int) -> list[torch.Generator]:
@@ -75,3 +77,34 @@ def test_soft_update() -> None:
     online = [torch.ones(2, 3)]
     soft_update(target, online, 0.25)
     torch.testing.assert_close(target[0], torch.full((2, 3), 0.25))
+
+
+def test_flushing_subnormals_changes_no_parameter_and_is_undone() -> None:
+    """A weight whose gradient went to zero: Adam's first moment decays into subnormals.
+
+    Flushed, those moments are zero; the parameters are the same bit for bit, because
+    an update that small is below the weights' last bit.
+    """
+
+    def train(flush: bool) -> tuple[list[torch.Tensor], StackedAdam]:
+        gen = torch.Generator().manual_seed(0)
+        layers = [torch.randn(2, 4, 3, generator=gen), torch.randn(2, 1, 3, generator=gen)]
+        adam = StackedAdam(layers, 1e-3)
+        grads = [torch.randn(2, 4, 3, generator=gen), torch.randn(2, 1, 3, generator=gen)]
+        dead = [torch.zeros_like(g) for g in grads]
+        with flush_denormals() if flush else contextlib.nullcontext():
+            adam.apply(grads)
+            for _ in range(900):  # 0.9**900 · |g| < 1.2e-38: the moments reach subnormals
+                adam.apply(dead)
+        return layers, adam
+
+    plain, plain_adam = train(flush=False)
+    flushed, flushed_adam = train(flush=True)
+    tiny = torch.finfo(torch.float32).tiny
+    moments = torch.cat([m.flatten() for m in plain_adam.exp_avg])
+    assert ((moments != 0) & (moments.abs() < tiny)).any()  # the case is exercised
+    assert all(bool((m == 0).all()) for m in flushed_adam.exp_avg)
+    for a, b in zip(plain, flushed, strict=True):
+        assert torch.equal(a, b)
+    # Undone on leaving: subnormals are back.
+    assert float(torch.tensor(tiny) / 4) != 0.0
