@@ -197,7 +197,15 @@ class LossAndGrad:
     ``d`` again, and the first factor ``W ⊙ mask`` sums ``d ⊙ mask`` over the batch.
     """
 
-    def __init__(self, model: Autoencoder, layers: Layers, batch_size: int, lam: float) -> None:
+    def __init__(
+        self,
+        model: Autoencoder,
+        layers: Layers,
+        batch_size: int,
+        lam: float,
+        jacobian: bool = False,
+    ) -> None:
+        """``jacobian``: make the Jacobian's buffers even when λ = 0 (for :meth:`terms`)."""
         k, b = layers[0].shape[0], batch_size
         self.model, self.layers, self.k, self.b, self.lam = model, layers, k, b, lam
         self.n_enc = len(model.encoder.sizes) - 1  # encoder layers
@@ -212,7 +220,7 @@ class LossAndGrad:
         self.row_err, self.recon = torch.empty(k, b), torch.empty(k)
         self.d_recon_scale = torch.full((k, 1, 1), 1.0) / b  # autograd's mean backward
         self.loss = torch.empty(k)
-        if lam == 0.0:
+        if lam == 0.0 and not jacobian:
             return
         # The encoder's hidden layers at the clean input: pre-activations and masks.
         hidden = widths[: self.n_enc - 1]
@@ -258,8 +266,22 @@ class LossAndGrad:
         torch.mul(self.contractive, self.lam, out=self.loss).add_(self.recon)
         return self.loss, self.grads
 
-    def _contractive(self, clean: torch.Tensor) -> None:
-        """Mean ‖J‖²_F at the clean inputs into ``self.contractive``; its gradient added."""
+    @torch.no_grad()
+    def terms(self, clean: torch.Tensor, noisy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per sample, no gradient: ‖decode(encode(noisy)) − clean‖² and ‖J‖²_F at clean.
+
+        Both (K, B), in reused buffers; the same values as ``Autoencoder.loss_terms``
+        computes before its means (what the validation loss is made of).
+        """
+        recon = forward_into(self.layers, noisy, self.outs, self.relu)
+        torch.sub(recon, clean, out=self.diff)
+        torch.pow(self.diff, 2, out=self.sq)
+        torch.sum(self.sq, -1, out=self.row_err)
+        self._jacobian(clean)
+        return self.row_err, self.per_sample
+
+    def _jacobian(self, clean: torch.Tensor) -> list[torch.Tensor]:
+        """‖J‖²_F per sample at the clean inputs into ``self.per_sample``; the factors used."""
         k, b, n0 = self.k, self.b, self.n0
         weights = self.layers[0 : 2 * self.n_enc : 2]
         x = clean
@@ -281,6 +303,13 @@ class LossAndGrad:
         torch.bmm(self.chain[-1], factors[-1], out=self.jac)
         torch.pow(self.jac, 2, out=self.jac_sq)
         torch.sum(self.jac_sq.view(k, b, -1), -1, out=self.per_sample)
+        return factors
+
+    def _contractive(self, clean: torch.Tensor) -> None:
+        """Mean ‖J‖²_F at the clean inputs into ``self.contractive``; its gradient added."""
+        k, b, n0 = self.k, self.b, self.n0
+        factors = self._jacobian(clean)
+        masks = list(reversed(self.masks)) if self.transposed else self.masks
         torch.mean(self.per_sample, -1, out=self.contractive)
 
         # Backward, factor by factor from the far end.
@@ -300,6 +329,37 @@ class LossAndGrad:
         grads = reversed(self.factor_grads) if self.transposed else self.factor_grads
         for i, g in enumerate(grads):
             self.grads[2 * i].add_(g.transpose(1, 2) if self.transposed else g)
+
+
+class ValidationLoss:
+    """The validation loss's two terms, (K,) each, as ``Autoencoder.loss_terms`` gives them.
+
+    JACOBIAN_CHUNK samples at a time, into buffers made once: per-call buffers of this
+    size are fresh memory each time, and their page faults made a validation pass twice
+    as slow. The per-sample values are the same, and so are the means over them.
+    """
+
+    def __init__(
+        self, model: Autoencoder, layers: Layers, clean: torch.Tensor, noisy: torch.Tensor
+    ) -> None:
+        k, n = clean.shape[0], clean.shape[1]
+        by_size: dict[int, LossAndGrad] = {}
+        self.parts = []
+        for start in range(0, n, JACOBIAN_CHUNK):
+            stop = min(start + JACOBIAN_CHUNK, n)
+            if stop - start not in by_size:
+                by_size[stop - start] = LossAndGrad(model, layers, stop - start, 0.0, True)
+            chunk = (clean[:, start:stop].contiguous(), noisy[:, start:stop].contiguous())
+            self.parts.append((start, stop, by_size[stop - start], *chunk))
+        self.reconstruction, self.jacobian = torch.empty(k, n), torch.empty(k, n)
+
+    def __call__(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(reconstruction error, mean ‖J‖²_F), each (K,), at the layers' current weights."""
+        for start, stop, part, clean, noisy in self.parts:
+            reconstruction, jacobian = part.terms(clean, noisy)
+            self.reconstruction[:, start:stop] = reconstruction
+            self.jacobian[:, start:stop] = jacobian
+        return self.reconstruction.mean(-1), self.jacobian.mean(-1)
 
 
 @dataclass(frozen=True)
@@ -345,10 +405,7 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     batch_noisy = torch.empty(k, config.batch_size, obs_dim)
     lam = config.contractive_lambda
 
-    def val_terms() -> tuple[torch.Tensor, torch.Tensor]:
-        with torch.no_grad():
-            return model.loss_terms(layers, data.val_clean, data.val_noisy)
-
+    val_terms = ValidationLoss(model, layers, data.val_clean, data.val_noisy)
     recon, contractive = val_terms()
     best_val = recon + lam * contractive if lam else recon
     best_layers = detached(layers)

@@ -102,8 +102,9 @@ def _rules(*rules: Rule) -> dict[str, tuple[Rule, ...]]:
 # (10-100x the defaults) yet small enough that a typo cannot run for days or fill the
 # machine (24 GiB); sizes that multiply (seeds x buffer x width) meet in check_memory.
 
-# Samples per AE Jacobian chain over the validation set: at 128 the chain (K × 128 × 8 × 64
-# floats) stays near the core's cache; 1024 took twice as long (docs/benchmarks.md).
+# Samples per AE Jacobian chain over the validation set: at 128 the chain (K × 128 ×
+# min(8, latent) × 64 floats) stays near the core's cache; 1024 took twice as long
+# (docs/benchmarks.md, session 6).
 JACOBIAN_CHUNK = 128
 MAX_SEED = 2**32 - 1  # the trial seed
 MAX_SEEDS = 64  # K agents batched in one process; more seeds: run more trials

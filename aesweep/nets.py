@@ -27,8 +27,13 @@ def flush_denormals() -> Iterator[None]:
     decays by β₁ each step into the subnormal range, where x86 arithmetic is about 100
     times slower: in AE pretraining Adam took 0.76 ms a step instead of 0.23. Values that
     small move no parameter (an update of lr·1e-38/ε is below any weight's last bit), so
-    results stay the same bit for bit (tests/test_autoencoder.py checks). Only for pure
-    tensor work: the env's physics must not run inside.
+    results stay the same bit for bit: ``tests/test_nets.py`` checks Adam's update, and
+    whole trials of both arms and backends were compared by hand (docs/benchmarks.md).
+
+    Only for pure tensor work: the env's physics must not run inside. The flag is the
+    calling thread's (with more torch threads the others do not flush: slower, not
+    different). Not re-entrant: leaving turns flushing off, torch's default, since torch
+    has no way to read the flag back.
     """
     torch.set_flush_denormal(True)
     try:

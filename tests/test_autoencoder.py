@@ -10,6 +10,7 @@ from torch.func import jacrev
 from aesweep.autoencoder import (
     Autoencoder,
     LossAndGrad,
+    ValidationLoss,
     jacobian_sq_norm,
     make_dataset,
     pretrain,
@@ -162,3 +163,27 @@ def test_a_large_validation_set_gets_its_jacobian_in_chunks() -> None:
     whole = jacobian_sq_norm(enc, StackedMLP.forward_with_masks(enc, clean)[1]).mean(-1)
     torch.testing.assert_close(contractive, whole, rtol=1e-6, atol=0)
     torch.testing.assert_close(recon, model.reconstruction(layers, clean, clean))
+
+
+@pytest.mark.parametrize("latent", [3, 12])
+def test_the_validation_loss_in_reused_buffers_is_loss_terms(latent: int) -> None:
+    """ValidationLoss (chunks into buffers made once) gives loss_terms' values bit for bit,
+    also after the weights change (the buffers see the layers, not a copy)."""
+    from aesweep.config import JACOBIAN_CHUNK
+
+    model = Autoencoder(8, 32, latent)
+    layers = model.encoder.init([torch.Generator().manual_seed(s) for s in range(2)])
+    layers += model.decoder.init([torch.Generator().manual_seed(s + 9) for s in range(2)])
+    gen = torch.Generator().manual_seed(3)
+    clean = torch.randn(2, 2 * JACOBIAN_CHUNK + 37, 8, generator=gen)  # the last chunk short
+    noisy = clean + 0.1 * torch.randn(clean.shape, generator=gen)
+    validation = ValidationLoss(model, layers, clean, noisy)
+    for _ in range(2):
+        ours = validation()
+        with torch.no_grad():
+            theirs = model.loss_terms(layers, clean, noisy)
+        for a, b in zip(ours, theirs, strict=True):
+            assert torch.equal(a, b)
+        with torch.no_grad():
+            for t in layers:
+                t.mul_(1.1)

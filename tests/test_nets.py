@@ -3,6 +3,7 @@ from __future__ import annotations
 import contextlib
 
 import numpy as np
+import pytest
 import torch
 
 from aesweep.nets import StackedAdam, StackedMLP, flush_denormals, numpy_views, soft_update
@@ -98,6 +99,8 @@ def test_flushing_subnormals_changes_no_parameter_and_is_undone() -> None:
                 adam.apply(dead)
         return layers, adam
 
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush subnormals (torch.set_flush_denormal)")
     plain, plain_adam = train(flush=False)
     flushed, flushed_adam = train(flush=True)
     tiny = torch.finfo(torch.float32).tiny
@@ -106,5 +109,9 @@ def test_flushing_subnormals_changes_no_parameter_and_is_undone() -> None:
     assert all(bool((m == 0).all()) for m in flushed_adam.exp_avg)
     for a, b in zip(plain, flushed, strict=True):
         assert torch.equal(a, b)
-    # Undone on leaving: subnormals are back.
+    # Undone on leaving, also when the block raises: subnormals are back.
+    assert float(torch.tensor(tiny) / 4) != 0.0
+    with pytest.raises(RuntimeError), flush_denormals():
+        assert float(torch.tensor(tiny) / 4) == 0.0
+        raise RuntimeError
     assert float(torch.tensor(tiny) / 4) != 0.0
