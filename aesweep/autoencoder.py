@@ -225,7 +225,6 @@ class LossAndGrad:
         # The encoder's hidden layers at the clean input: pre-activations and masks.
         hidden = widths[: self.n_enc - 1]
         self.pre = [torch.empty(k, b, h) for h in hidden]
-        self.above = [torch.empty(k, b, h, dtype=torch.bool) for h in hidden]
         self.masks = [torch.empty(k, b, h) for h in hidden]
         self.hidden = [torch.empty(k, b, h) for h in hidden]
         # The chain runs from the encoder's narrow end, as in jacobian_sq_norm.
@@ -287,8 +286,7 @@ class LossAndGrad:
         x = clean
         for i in range(self.n_enc - 1):  # masks carry no gradient
             torch.baddbmm(self.layers[2 * i + 1], x, weights[i], out=self.pre[i])
-            torch.gt(self.pre[i], 0.0, out=self.above[i])
-            self.masks[i].copy_(self.above[i])
+            torch.gt(self.pre[i], 0.0, out=self.masks[i])  # 1.0 / 0.0, as (x > 0).to(float)
             x = torch.mul(self.pre[i], self.masks[i], out=self.hidden[i])
         factors = [w.transpose(1, 2) for w in reversed(weights)] if self.transposed else weights
         masks = list(reversed(self.masks)) if self.transposed else self.masks
