@@ -8,6 +8,8 @@ Training steps K environments in lockstep through one of two backends with one i
 from __future__ import annotations
 
 import importlib.util
+import os
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -195,6 +197,25 @@ class GymnasiumEnvs:
             env.close()
 
 
+def share_one_core() -> set[int] | None:
+    """Pin the calling thread to the core it is on now, for EnvPool's worker thread to inherit.
+
+    EnvPool steps the K environments on a worker thread of its own while the trial's
+    thread waits. On two cores the two threads drift apart, and each step's handoff
+    across cores cost more than the step: a K = 16 baseline ran 8,500-8,800 agent-steps/s
+    unpinned, 20,500 pinned to one core (gymnasium unpinned: 16,100). The pin holds for
+    the environments' life: returns the thread's cores before, for ``close`` to restore
+    (None where there is no affinity to set).
+    """
+    try:  # field 39 of the thread's stat: the core it last ran on
+        before = os.sched_getaffinity(0)
+        stat = Path("/proc/thread-self/stat").read_text()
+        os.sched_setaffinity(0, {int(stat.rsplit(")", 1)[1].split()[36])})
+    except (OSError, ValueError, IndexError, AttributeError):  # not Linux: leave it be
+        return None
+    return before
+
+
 class NoiseRows:
     """σ_env noise for K agents stepped in lockstep, from each agent's own stream.
 
@@ -245,6 +266,7 @@ class EnvPoolEnvs:
         except ImportError:  # a cluster node without it: say so in the trial's error
             raise RuntimeError(envpool_missing()) from None
 
+        self._cores_before = share_one_core()
         self._make = lambda seed: envpool.make(
             scenario.env_id,
             env_type="gymnasium",
@@ -310,6 +332,8 @@ class EnvPoolEnvs:
 
     def close(self) -> None:
         self.pool.close()
+        if self._cores_before is not None:
+            os.sched_setaffinity(0, self._cores_before)
 
 
 def make_envs(

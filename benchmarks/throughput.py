@@ -317,6 +317,26 @@ def full_ae_trial(episodes: int, backend: str) -> dict[str, Any]:
     }
 
 
+def two_at_once(backends: list[str], steps: int, rounds: int) -> list[dict[str, Any]]:
+    """:func:`concurrency` for each backend, printed."""
+    figures = []
+    for backend in backends:
+        pair = concurrency(steps, backend, rounds)
+        figures.append(pair)
+        print(
+            f"two K=16 trials at once ({backend}, {steps:,} steps per agent): "
+            f"{pair['throughput_ratio']:.2f}x the trial throughput of one (median of rounds "
+            + ", ".join(f"{r:.2f}x" for r in pair["throughput_ratios"])
+            + "; alone "
+            + ", ".join(f"{w:.1f} s" for w in pair["one_trial_wall_s"])
+            + "; pairs "
+            + ", ".join("/".join(f"{w:.1f}" for w in p) + " s" for p in pair["two_trials_wall_s"])
+            + ")",
+            flush=True,
+        )
+    return figures
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=15_000, help="env steps per agent")
@@ -345,6 +365,16 @@ def main() -> None:
     parser.add_argument(
         "--rounds", type=int, default=3, help="rounds of every row (default 3; medians)"
     )
+    parser.add_argument(
+        "--concurrent-steps",
+        type=int,
+        default=40_000,
+        help="env steps per agent in the two-at-once runs (default 40,000: shorter runs "
+        "read the host's drift as scaling)",
+    )
+    parser.add_argument(
+        "--concurrent-only", action="store_true", help="only the two-at-once figures"
+    )
     parser.add_argument("--allow-busy", action="store_true", help="measure on a busy machine")
     args = parser.parse_args()
 
@@ -361,6 +391,12 @@ def main() -> None:
     if "envpool" in backends and raw_envpool_rate(1_000) is None:
         print("envpool not installed (pip install -e '.[envpool]'): its rows are skipped")
         backends.remove("envpool")
+    if args.concurrent_only:
+        figures["concurrency"] = two_at_once(backends, args.concurrent_steps, args.rounds)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(figures, f, indent=1)
+        return
     ks = [int(k) for k in args.ks.split(",")]
     cases = [(backend, k, arm) for backend in backends for k in ks for arm in ("baseline", "ae")]
 
@@ -466,19 +502,8 @@ def main() -> None:
             f"({full['agent_steps_per_s'] / raw:.0%} of raw env); "
             f"peak memory {full['peak_rss_mib']:.0f} MiB"
         )
-    for backend in backends if args.concurrent else []:
-        pair = concurrency(args.steps, backend)
-        figures["concurrency"].append(pair)
-        print(
-            f"two K=16 trials at once ({backend}): {pair['throughput_ratio']:.2f}x the trial "
-            "throughput of one (median of rounds "
-            + ", ".join(f"{r:.2f}x" for r in pair["throughput_ratios"])
-            + "; alone "
-            + ", ".join(f"{w:.1f} s" for w in pair["one_trial_wall_s"])
-            + "; pairs "
-            + ", ".join("/".join(f"{w:.1f}" for w in p) + " s" for p in pair["two_trials_wall_s"])
-            + ")"
-        )
+    if args.concurrent:
+        figures["concurrency"] = two_at_once(backends, args.concurrent_steps, args.rounds)
     figures["peak_rss_mib_k16_latent12"] = peak_rss_mib_k16_latent12()
     rss = figures["peak_rss_mib_k16_latent12"]
     print(f"peak resident memory, K=16 latent 12 trial: {rss:.0f} MiB")

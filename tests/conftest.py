@@ -13,6 +13,15 @@ fake_envs.register()
 torch.set_num_threads(1)
 
 
+@pytest.fixture(autouse=True)
+def all_cores() -> Iterator[None]:
+    """An EnvPool test that fails before closing its envs leaves this thread pinned to one
+    core (env.share_one_core); the Ray clusters of later tests would inherit that."""
+    cores = os.sched_getaffinity(0)
+    yield
+    os.sched_setaffinity(0, cores)
+
+
 @pytest.fixture(autouse=True, scope="session")
 def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """Every test, and every process it starts, sees an empty HOME and no Ray auth settings.

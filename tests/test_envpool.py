@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -96,3 +98,14 @@ def test_envpool_backend_is_refused_for_an_env_it_was_not_checked_on() -> None:
         TrialConfig.from_dict({"scenario": {"env_id": "CartPole-v1", "backend": "envpool"}})
     with pytest.raises(ConfigError, match="must be one of 'gymnasium', 'envpool'"):
         TrialConfig.from_dict({"scenario": {"backend": "jax"}})
+
+
+def test_the_pool_shares_the_trials_core_while_open() -> None:
+    """EnvPool's worker thread inherits the trial thread's one core (env.share_one_core);
+    closing gives the thread back every core it had."""
+    before = os.sched_getaffinity(0)
+    envs = make_envs(ScenarioConfig(backend="envpool"), [1, 2], "obs_noise", "env_reset")
+    assert len(os.sched_getaffinity(0)) == 1
+    assert os.sched_getaffinity(0) <= before
+    envs.close()
+    assert os.sched_getaffinity(0) == before
