@@ -341,6 +341,7 @@ def test_fixed_search_seed_repeats_configs_and_metrics(
     assert len({json.dumps(p, sort_keys=True) for p in params[0]}) == 3  # distinct suggestions
 
 
+@pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)
 def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
     text = spec_text("asha", samples=6, concurrent=2, episodes=20, sampler="nsga2") + (
         "objective: [{metric: episodes_to_threshold, mode: min}, {metric: auc, mode: max}]\n"
@@ -372,6 +373,7 @@ def test_asha_and_two_objectives(cluster: LocalCluster, tmp_path: Path) -> None:
     assert len(study.directions) == 2 and len(study.trials) == 6
 
 
+@pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)
 def test_grid_over_scenarios_with_a_baseline_each(cluster: LocalCluster, tmp_path: Path) -> None:
     text = """\
 name: grid
@@ -821,6 +823,7 @@ def test_confirm_interrupted_then_continued(cluster: LocalCluster, tmp_path: Pat
     assert done.returncode == 0 and "already finished" in done.stdout
 
 
+@pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)
 def test_repeated_suggestions_reuse_the_finished_result(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
