@@ -24,6 +24,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -238,6 +239,41 @@ status = open("/proc/self/status").read().split("VmHWM:")[1]
 print(json.dumps({"timing": result["timing"], "peak_rss_mib": int(status.split()[0]) / 1024}))
 """
 
+WINDOW_CHILD = """
+import json, os, sys, time
+import torch
+os.sched_setaffinity(0, range(os.cpu_count()))  # not the parent's pinning: as Ray runs trials
+torch.set_num_threads(1)
+from aesweep.config import TrialConfig
+from aesweep.pipeline import run_arm
+config = TrialConfig.from_dict(json.loads(sys.argv[1]))
+start_at, first, last = float(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+marks, me, n = sys.argv[5], sys.argv[6], int(sys.argv[7])
+if time.time() > start_at:
+    raise SystemExit("the imports took longer than the start delay: a busy machine?")
+time.sleep(start_at - time.time())  # start together
+trace, cores = [], set()
+class Done(Exception):
+    pass
+def progress(p):
+    trace.append((time.perf_counter(), p.env_steps))
+    cores.update(os.sched_getaffinity(0))
+    if p.env_steps >= last and not os.path.exists(os.path.join(marks, me)):
+        open(os.path.join(marks, me), "w").close()
+    if len(os.listdir(marks)) == n:  # every process has done its work: all busy till now
+        raise Done
+def time_at(steps):  # between the episode ends either side of that step count
+    i = next(i for i, (_, s) in enumerate(trace) if s >= steps)
+    (t0, s0), (t1, s1) = trace[i - 1], trace[i]
+    return t0 + (t1 - t0) * (steps - s0) / (s1 - s0)
+try:
+    run_arm(config, progress=progress)
+    raise SystemExit("the trial ended before its window: raise its budget")
+except Done:
+    pass
+print(json.dumps({"window_s": time_at(last) - time_at(first), "cores": sorted(cores)}))
+"""
+
 
 def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Run one trial process per config, all at once; each one's timing and peak memory."""
@@ -256,40 +292,79 @@ def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [json.loads(out.strip().splitlines()[-1]) for out in outs]
 
 
-def concurrency(steps: int, backend: str, rounds: int = 2) -> dict[str, Any]:
-    """Trial throughput of two K = 16 trials at once (one per core) against one alone.
+def window_processes(config: dict[str, Any], n: int, steps: int) -> list[dict[str, Any]]:
+    """Start n trial processes together; each one's seconds for the same stretch of work.
 
-    Alone and pair alternate (alone, pair, alone, pair, ..., alone) and each pair is
-    compared with the mean of the two alone runs around it: this host's speed drifts
-    by 10-20 % within minutes, which back-to-back runs would read as scaling.
+    The stretch is agent-steps 160,000 to 160,000 + 16·steps of the DQN loop (10,000
+    steps per agent in: past the first, shortest episodes), the same stage of training
+    in every process. A process that has done its stretch keeps training until every
+    other one has done its own, so each one's stretch ran with all the others busy.
+    """
+    start_at = str(time.time() + 20)  # after every child's imports
+    first = 160_000
+    with tempfile.TemporaryDirectory() as marks:
+        args = [json.dumps(config), start_at, str(first), str(first + 16 * steps), marks]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", WINDOW_CHILD, *args, str(i), str(n)],
+                stdout=subprocess.PIPE,
+                text=True,
+                env={**os.environ, "OMP_NUM_THREADS": "1"},  # as Ray's workers have it
+            )
+            for i in range(n)
+        ]
+        outs = [p.communicate()[0] for p in procs]
+    if any(p.returncode for p in procs):
+        raise SystemExit("throughput.py: a trial process failed")
+    return [json.loads(out.strip().splitlines()[-1]) for out in outs]
+
+
+def concurrency(steps: int, backend: str, rounds: int = 2) -> dict[str, Any]:
+    """Trial throughput of two K = 16 AE-arm trials at once against one alone.
+
+    A sweep keeps both slots busy while trials are queued, so the figure is each
+    process's rate over the same stretch of work with the other one busy throughout
+    (:func:`window_processes`): the pair's two rates summed over one alone's. Beside
+    it, the stricter "both done at the slower one's end" (2 x alone / slower's time),
+    which charges the faster slot a wait that a queue does not leave. Alone and pair
+    alternate (alone, pair, alone, ..., alone) and each pair is compared with the mean
+    of the two alone runs around it: this host's speed drifts by 10-20 % within minutes.
+    The trials are the AE arm at latent 12 (what a sweep runs), its pretraining cut to
+    1,000 steps; the stretch is DQN-loop work.
     """
     config = {
         "seeds": 16,
-        "arm": "baseline",
+        "arm": "ae",
         "scenario": {"backend": backend},
-        "budget": {"episodes": 100_000, "max_env_steps": steps},
+        "ae": {"latent_dim": 12, "max_steps": 1000},
+        "budget": {"episodes": 100_000},
         "metrics": {"eval_episodes": 0},
     }
 
-    def alone() -> float:
-        (trial,) = trial_processes([config])
-        return float(trial["timing"]["wall_s"])
+    def seconds(runs: list[dict[str, Any]]) -> list[float]:
+        return [float(r["window_s"]) for r in runs]
 
-    alones, pairs, ratios = [alone()], [], []
+    alones = seconds(window_processes(config, 1, steps))
+    pairs, ratios, strict, shared = [], [], [], 0
     for _ in range(rounds):
-        pair = [t["timing"]["wall_s"] for t in trial_processes([config, config])]
-        alones.append(alone())
+        pair = window_processes(config, 2, steps)
+        shared += pair[0]["cores"] == pair[1]["cores"] and len(pair[0]["cores"]) == 1
+        pairs.append(seconds(pair))
+        alones += seconds(window_processes(config, 1, steps))
         one = (alones[-2] + alones[-1]) / 2
-        pairs.append(pair)
-        # Trials finished per second, two at once (both done at the slower's end) against one.
-        ratios.append(2 * one / max(pair))
+        ratios.append(sum(one / t for t in pairs[-1]))
+        strict.append(2 * one / max(pairs[-1]))
     return {
         "backend": backend,
+        "arm": "ae, latent 12",
         "steps_per_agent": steps,
-        "one_trial_wall_s": alones,
-        "two_trials_wall_s": pairs,
+        "one_trial_s": alones,
+        "two_trials_s": pairs,
         "throughput_ratios": ratios,
         "throughput_ratio": float(np.median(ratios)),
+        "slower_end_ratios": strict,
+        "slower_end_ratio": float(np.median(strict)),
+        "pairs_on_one_core": shared,
     }
 
 
@@ -324,14 +399,20 @@ def two_at_once(backends: list[str], steps: int, rounds: int) -> list[dict[str, 
         pair = concurrency(steps, backend, rounds)
         figures.append(pair)
         print(
-            f"two K=16 trials at once ({backend}, {steps:,} steps per agent): "
+            f"two K=16 AE trials at once ({backend}, {steps:,} steps per agent each): "
             f"{pair['throughput_ratio']:.2f}x the trial throughput of one (median of rounds "
             + ", ".join(f"{r:.2f}x" for r in pair["throughput_ratios"])
-            + "; alone "
-            + ", ".join(f"{w:.1f} s" for w in pair["one_trial_wall_s"])
-            + "; pairs "
-            + ", ".join("/".join(f"{w:.1f}" for w in p) + " s" for p in pair["two_trials_wall_s"])
-            + ")",
+            + f"); both done at the slower's end {pair['slower_end_ratio']:.2f}x (rounds "
+            + ", ".join(f"{r:.2f}x" for r in pair["slower_end_ratios"])
+            + "); alone "
+            + ", ".join(f"{w:.1f}" for w in pair["one_trial_s"])
+            + " s; pairs "
+            + ", ".join("/".join(f"{w:.1f}" for w in p) for p in pair["two_trials_s"])
+            + " s"
+            + (
+                f"; {pair['pairs_on_one_core']} pairs shared one core"
+                * bool(pair["pairs_on_one_core"])
+            ),
             flush=True,
         )
     return figures
@@ -368,15 +449,17 @@ def main() -> None:
     parser.add_argument(
         "--concurrent-steps",
         type=int,
-        default=40_000,
-        help="env steps per agent in the two-at-once runs (default 40,000: shorter runs "
-        "read the host's drift as scaling)",
+        default=30_000,
+        help="env steps per agent each two-at-once run is timed over (default 30,000: "
+        "shorter runs read the host's drift as scaling)",
     )
     parser.add_argument(
         "--concurrent-only", action="store_true", help="only the two-at-once figures"
     )
     parser.add_argument("--allow-busy", action="store_true", help="measure on a busy machine")
     args = parser.parse_args()
+    if args.rounds < 1 or args.concurrent_steps < 1:
+        parser.error("--rounds and --concurrent-steps must be at least 1")
 
     cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
     busy = idle_check(cpu, args.allow_busy)
