@@ -9,11 +9,14 @@ running and SIGSTOPped, so the host's drift falls on both sides alike; a kernel'
 slowdown is the median chunk time with the neighbour running over the median without.
 
 Victims: a Python integer loop (core-bound), a (16, 64, 64) batched matmul (the learning
-step's size), a random row gather from a 275 MB array (the replay's size and access),
-and a K = 16 learning step on a full replay and gymnasium env steps (a trial's two
-halves). Neighbours: a Python spin loop, the matmul, the gather, a streaming copy of
-128 MB, and a real K = 16 trial. Last, ``learn_series`` times the identical learning
-chunk (weights reset before each) over and over with core 1 idle: the host's own spread.
+step's size), a random row gather from a 275 MB array (an AE-arm replay's size), a
+K = 16 baseline learning step on a full 122 MB replay (identical work each chunk), and
+300 gymnasium steps of 16 envs (the same actions each chunk; the envs go on). Neighbours:
+a Python spin loop, the matmul, the gather, a streaming copy of 128 MB, and a real
+K = 16 baseline trial a few seconds in (its replay a few per cent full). Each victim
+gets cycles / 2 chunks with the neighbour running and as many without. Last,
+``learn_series`` times the identical learning chunk (weights reset before each) over
+and over with core 1 idle: the host's own spread.
 """
 
 from __future__ import annotations
@@ -116,8 +119,8 @@ def main() -> None:
     parser.add_argument("--cycles", type=int, default=30, help="chunks per victim and neighbour")
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args()
-    if os.cpu_count() != 2 or os.getloadavg()[0] >= 0.8:
-        raise SystemExit("interference.py: needs 2 idle cores (1-minute load below 0.8)")
+    if not {0, 1} <= os.sched_getaffinity(0) or os.getloadavg()[0] >= 0.8:
+        raise SystemExit("interference.py: needs cores 0 and 1 idle (1-minute load below 0.8)")
     torch.set_num_threads(1)
     os.sched_setaffinity(0, {0})
     kernels = victims()
@@ -127,7 +130,7 @@ def main() -> None:
     for name, code in NEIGHBOURS.items():
         neighbour = subprocess.Popen([sys.executable, "-c", code])
         os.sched_setaffinity(neighbour.pid, {1})
-        time.sleep(8 if name == "trial" else 3)  # imports; the trial's replay filled
+        time.sleep(8 if name == "trial" else 3)  # imports, and the trial a few seconds in
         chunks: dict[str, dict[str, list[float]]] = {v: {"on": [], "off": []} for v in kernels}
         for cycle in range(args.cycles):
             on = cycle % 2 == 1

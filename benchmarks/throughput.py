@@ -249,9 +249,6 @@ from aesweep.pipeline import run_arm
 config = TrialConfig.from_dict(json.loads(sys.argv[1]))
 start_at, first, last = float(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 marks, me, n = sys.argv[5], sys.argv[6], int(sys.argv[7])
-if time.time() > start_at:
-    raise SystemExit("the imports took longer than the start delay: a busy machine?")
-time.sleep(start_at - time.time())  # start together
 trace, cores = [], set()
 class Done(Exception):
     pass
@@ -264,13 +261,19 @@ def progress(p):
         raise Done
 def time_at(steps):  # between the episode ends either side of that step count
     i = next(i for i, (_, s) in enumerate(trace) if s >= steps)
+    assert i > 0, "the stretch starts before the first episode end"
     (t0, s0), (t1, s1) = trace[i - 1], trace[i]
     return t0 + (t1 - t0) * (steps - s0) / (s1 - s0)
 try:
+    if time.time() > start_at:
+        raise SystemExit("the imports took longer than the start delay: a busy machine?")
+    time.sleep(start_at - time.time())  # start together
     run_arm(config, progress=progress)
     raise SystemExit("the trial ended before its window: raise its budget")
 except Done:
     pass
+finally:  # also on failure, so a partner never waits for this one
+    open(os.path.join(marks, me), "a").close()
 print(json.dumps({"window_s": time_at(last) - time_at(first), "cores": sorted(cores)}))
 """
 
@@ -295,15 +298,16 @@ def trial_processes(configs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def window_processes(config: dict[str, Any], n: int, steps: int) -> list[dict[str, Any]]:
     """Start n trial processes together; each one's seconds for the same stretch of work.
 
-    The stretch is agent-steps 160,000 to 160,000 + 16·steps of the DQN loop (10,000
-    steps per agent in: past the first, shortest episodes), the same stage of training
-    in every process. A process that has done its stretch keeps training until every
-    other one has done its own, so each one's stretch ran with all the others busy.
+    The stretch is env steps 10,000 to 10,000 + steps per agent of the DQN loop (past
+    the first, shortest episodes), the same stage of training in every process. A
+    process that has done its stretch keeps training until every other one has done
+    its own, so each one's stretch ran with all the others busy.
     """
     start_at = str(time.time() + 20)  # after every child's imports
-    first = 160_000
+    first = 10_000 * config["seeds"]
     with tempfile.TemporaryDirectory() as marks:
-        args = [json.dumps(config), start_at, str(first), str(first + 16 * steps), marks]
+        last = first + config["seeds"] * steps
+        args = [json.dumps(config), start_at, str(first), str(last), marks]
         procs = [
             subprocess.Popen(
                 [sys.executable, "-c", WINDOW_CHILD, *args, str(i), str(n)],
@@ -469,7 +473,9 @@ def main() -> None:
     torch.set_num_threads(1)
     aesweep_rate(1, 500)  # warm-up: first-use imports and allocations
 
-    figures: dict[str, Any] = {"cpu": cpu, "steps_per_agent": args.steps, "busy": busy}
+    figures: dict[str, Any] = {"cpu": cpu, "busy": busy}
+    if not args.concurrent_only:
+        figures["steps_per_agent"] = args.steps
     backends = args.backends.split(",")
     if "envpool" in backends and raw_envpool_rate(1_000) is None:
         print("envpool not installed (pip install -e '.[envpool]'): its rows are skipped")
