@@ -265,29 +265,36 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
 
 
 def _print_confirmed(confirmation: dict[str, Any]) -> None:
-    """The searched and the confirmed estimates side by side (the confirmed are to quote)."""
-    from aesweep.confirm import objective_text
-    from aesweep.metrics import format_gain, format_stat
+    """The race: each candidate's decision, its Δ with the sequence's bounds, its seeds."""
+    from aesweep.confirm import bounds_text, is_race, verdict_text
 
-    metric = confirmation["objective"]["metric"]
+    if not is_race(confirmation):
+        print("confirmation: from before the race (a fixed seed count); see confirm.json")
+        return
+    s = confirmation["settings"]
+    state = "finished" if confirmation["finished"] else "racing"
     print(
-        f"confirmed on {confirmation['seeds']} fresh seeds x {confirmation['episodes']} "
-        f"episodes (trial seed {confirmation['seed']}); {metric}, IQM [95% CI]:"
+        f"race ({state}): round {confirmation['rounds_done']} of {confirmation['rounds_planned']}"
+        f", rounds of {s['round_seeds']} fresh seeds up to {s['max_seeds']} x {s['episodes']} "
+        f"episodes; {s['metric']} Δ (candidate − baseline, > 0 better) with its "
+        f"{1 - s['alpha']:.0%} sequence over all {len(confirmation['candidates'])} candidates "
+        f"(α {confirmation['alpha_each']:.3g} each), δ {s['delta']:g}:"
     )
-    print(f"  {'trial':<22}{'searched':>12}{'confirmed':>28}{'gain':>24}{'auc delta':>24}")
+    print(f"  {'trial':<22}{'seeds':>6}  {s['metric'] + ' Δ [bounds]':<30}decision")
     for row in confirmation["candidates"]:
-        searched = objective_text(row, metric, "searched")
-        confirmed = row.get("confirmed")
-        if confirmed is None:
-            print(f"  {row['trial_id']:<22}{searched:>12}{'(not finished)':>28}")
-            continue
-        aggregate = (confirmed.get("gain") or {}).get("aggregate") or {}
         print(
-            f"  {row['trial_id']:<22}{searched:>12}"
-            f"{objective_text(row, metric, 'confirmed'):>28}"
-            f"{format_gain(aggregate.get('gain')):>24}"
-            f"{format_stat(aggregate.get('auc_delta'), 1):>24}"
+            f"  {row['trial_id']:<22}{row['seeds']:>6}  {bounds_text(row['decision']):<30}"
+            f"{verdict_text(row, s['delta'])}"
         )
+    cost = confirmation["cost"]
+    fixed = cost["fixed_design_core_hours"]
+    print(
+        f"  seeds run {cost['seeds']} of {cost['fixed_design_seeds']} for a fixed design at "
+        f"{s['max_seeds']}; core-hours {cost['core_hours']:.2f}"
+        + (f" of about {fixed:.2f}" if fixed is not None else "")
+    )
+    if confirmation["finished"] and not confirmation["best_decided"]:
+        print("  no candidate decided better than the baseline")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -356,22 +363,45 @@ def cmd_resume(args: argparse.Namespace) -> int:
     return 0
 
 
+CONFIRM_FLAGS = ("top", "round_seeds", "max_seeds", "seeds", "alpha", "delta", "metric", "episodes")
+
+
 def cmd_confirm(args: argparse.Namespace) -> int:
     exp_dir = _experiment_dir(args.experiment).absolute()
     from aesweep import confirm, results
 
-    # A bad folder is refused before Ray starts.
-    check_backend_installed(results.load_experiment_spec(exp_dir).trial)
+    # A bad folder or bad flags are refused before Ray starts.
+    spec = results.load_experiment_spec(exp_dir)
+    check_backend_installed(spec.trial)
+    overrides = {k: getattr(args, k) for k in CONFIRM_FLAGS}
+    confirm.settings(spec, overrides)
+    try:
+        confirm.require_baseline(spec)
+    except ConfigError as err:
+        raise UsageError(f"{exp_dir}: {err}") from None
+    plan = confirm.load_plan(exp_dir)
+    if plan is not None:
+        from aesweep.fingerprint import code_fingerprint
+
+        try:
+            confirm.check_continue(
+                exp_dir, spec, plan, overrides, code_fingerprint(spec.trial.scenario.backend)
+            )
+        except results.SweepError as err:
+            raise UsageError(str(err)) from None
     done = confirm.load_confirmation(exp_dir)
-    if done is not None and all(v is None for v in (args.top, args.seeds, args.episodes)):
-        print(f"{exp_dir}: the confirmation already finished ({confirm.describe(done)})")
+    given = any(v is not None for v in overrides.values())
+    if done is not None and done.get("finished") and not given:
+        what = confirm.describe(plan) if plan and confirm.is_race(done) else "confirm.json"
+        print(f"{exp_dir}: the race already finished ({what})")
+        _print_confirmed(done)
         return 0
     auth.prepare_client(joining=bool(args.address))  # before Ray is imported
     from aesweep import sweep
 
     info = sweep.connect(args.address)
     print(sweep.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
-    summary = sweep.run_confirm(exp_dir, print, args.top, args.seeds, args.episodes)
+    summary = sweep.run_confirm(exp_dir, print, overrides)
     _print_best(summary, exp_dir)
     return 0
 
@@ -430,15 +460,39 @@ def cmd_export(args: argparse.Namespace) -> int:
     spec = results.load_experiment_spec(exp_dir)
     summary = results.summarize(exp_dir)
     ranked = results.ranked_trials(spec, summary["trials"])
-    from aesweep.confirm import load_confirmation
+    from aesweep.confirm import is_race, load_confirmation
 
     confirmation = load_confirmation(exp_dir)
-    if confirmation and confirmation["finished"]:
-        # Confirmed configs first, in their confirmed order: those figures are to quote.
-        first = [c["trial_id"] for c in confirmation["candidates"]]
-        ranked.sort(
-            key=lambda t: first.index(t["trial_id"]) if t["trial_id"] in first else len(first)
-        )
+    note = ""
+    if is_race(confirmation) and confirmation and confirmation["candidates"]:
+        # The race's best first, then the other raced configs not decided worse (the
+        # race's order), then the unraced; those decided worse or failed go last.
+        order = [c["trial_id"] for c in confirmation["candidates"]]
+        best_id = (confirmation.get("best") or {}).get("trial_id")
+        verdict = {c["trial_id"]: c["verdict"] for c in confirmation["candidates"]}
+
+        def place(t: dict[str, Any]) -> tuple[int, int]:
+            tid = t["trial_id"]
+            if tid == best_id:
+                return (0, 0)
+            if verdict.get(tid) in ("worse", "failed"):
+                return (3, order.index(tid))
+            return (1, order.index(tid)) if tid in order else (2, 0)
+
+        ranked.sort(key=place)
+        if (
+            ranked
+            and confirmation.get("best")
+            and ranked[0]["trial_id"] == confirmation["best"]["trial_id"]
+        ):
+            note = (
+                " (decided better than the baseline)"
+                if confirmation["best_decided"]
+                else " (undecided: no candidate decided better than the baseline; the best "
+                "point estimate)"
+            )
+            if not confirmation["best_decided"]:
+                print(f"aesweep: note: {note.strip(' ()')}", file=sys.stderr)
     ranked = ranked[: args.top]
     if not ranked:
         raise UsageError(f"{exp_dir}: no finished trial to export yet")
@@ -446,7 +500,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.format == "json":
         text = json.dumps(configs[0] if args.top == 1 else configs, indent=1) + "\n"
     elif args.top == 1:
-        text = f"# {ranked[0]['trial_id']} of sweep {spec.name!r}\n" + yaml.safe_dump(
+        text = f"# {ranked[0]['trial_id']} of sweep {spec.name!r}{note}\n" + yaml.safe_dump(
             configs[0], sort_keys=False
         )
     else:
@@ -527,11 +581,27 @@ def build_parser() -> argparse.ArgumentParser:
     resume.set_defaults(func=cmd_resume)
 
     confirm_parser = sub.add_parser(
-        "confirm", help="re-run the top configs on fresh seeds against paired baselines"
+        "confirm",
+        help="race the top configs against the paired baseline on fresh seeds to a decision",
     )
     confirm_parser.add_argument("experiment", help="DIR/NAME of a finished sweep")
-    confirm_parser.add_argument("--top", type=int, help="how many configs (default 3)")
-    confirm_parser.add_argument("--seeds", type=int, help="fresh seeds per config (default 8)")
+    confirm_parser.add_argument("--top", type=int, help="configs per scenario (default 3)")
+    confirm_parser.add_argument(
+        "--round-seeds", type=int, help="fresh seeds per round (default 16)"
+    )
+    confirm_parser.add_argument(
+        "--max-seeds", type=int, help="seeds per candidate at most (default 64)"
+    )
+    confirm_parser.add_argument(
+        "--seeds", type=int, help="a fixed design instead: one round of this many seeds"
+    )
+    confirm_parser.add_argument(
+        "--alpha", type=float, help="error rate over all candidates (default 0.05)"
+    )
+    confirm_parser.add_argument(
+        "--delta", type=float, help="equivalence margin, in the metric's units (default 20)"
+    )
+    confirm_parser.add_argument("--metric", help="the race metric (default auc)")
     confirm_parser.add_argument(
         "--episodes", type=int, help="episodes per seed (default: the sweep's budget)"
     )
@@ -559,7 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for flag in ("seeds", "episodes", "threads", "num_samples", "max_concurrent", "top"):
+    for flag in ("episodes", "threads", "num_samples", "max_concurrent", "top"):
         value = getattr(args, flag, None)
         if value is not None and value < 1:
             _fail(2, f"--{flag.replace('_', '-')}: must be >= 1, got {value}")

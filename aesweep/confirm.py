@@ -1,93 +1,182 @@
-"""Confirmation on fresh seeds: the winner's curse, measured (no Ray here).
+"""Confirmation as a race on fresh seeds: plan, rounds, decisions (no Ray here).
 
-The best of many noisy trials is biased upward. ``aesweep confirm`` re-runs a sweep's
-top configs on seeds no trial of the search used, each against a baseline on those same
-seeds, and the confirmed figures are the ones to quote. The plan is fixed when the
-confirmation starts (``DIR/NAME/confirm/plan.json``), so a resume runs the same work.
+The best of many noisy trials is biased upward, so ``aesweep confirm`` races a sweep's
+top configs of each scenario against that scenario's baseline on seeds no searched trial
+used. Rounds of ``round_seeds`` fresh seeds are added, every live candidate and its
+baseline running on each, until each candidate is decided by :func:`aesweep.race.decide`
+or ``max_seeds`` is reached. The folder::
+
+    DIR/NAME/confirm/plan.json          settings, candidates, every round's trial seed,
+                                        the code fingerprint the race runs under
+    DIR/NAME/confirm/round-<r>/         Ray Tune's experiment for round r (checkpoints)
+    DIR/NAME/confirm/rounds/round-<r>.json  round r's small outputs: per-seed returns and
+                                        metrics of every run; enough to continue the race
+    DIR/NAME/confirm.json               the race so far: decisions, bounds, seeds, cost
+
+A race continues from ``plan.json`` and ``rounds/`` alone: copy those to another machine
+and only the round in flight is run again. The sweep module runs the rounds on Ray.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
-from aesweep.config import MAX_SEED, TrialConfig
-from aesweep.results import SweepError, baseline_key, ranked_trials
-from aesweep.space import SweepSpec
+import numpy as np
+
+from aesweep.config import MAX_SEED, ConfigError, TrialConfig
+from aesweep.metrics import METRIC_NAMES, compare_results, is_lower_better
+from aesweep.race import DEFAULT_DELTA, alpha_each, decide_with_sequence
+from aesweep.results import SweepError, baseline_key, ranked_trials, ranking
+from aesweep.space import ConfirmConfig, SweepSpec, build_confirm
 from aesweep.store import AnyPath
 
 CONFIRM_DIR = "confirm"
 PLAN_FILE = "plan.json"
+ROUNDS_DIR = "rounds"
 CONFIRM_FILE = "confirm.json"
-# Confirmation seeds: the search's trial seed plus this. Agent seeds come from
-# SeedSequence([seed, k]), so any other trial seed gives agents the search never had.
-FRESH_SEED_OFFSET = 1_000_003
+FAILED_FILE = "failed.json"  # a run that failed for good (diverged): its reason
+PLAN_FORMAT = "race-1"
+# Race seeds: from the search's trial seed plus this on, skipping every seed in use. Agent
+# seeds come from SeedSequence([seed, k]), so another trial seed gives other agents.
+FRESH_SEED_OFFSET = 2_000_003  # (1_000_003 was the fixed-seed confirmation's, before the race)
+RETURN_DIGITS = 2  # per-episode returns in a round file (the metrics are kept exact)
+# Verdict order in the ranking: decided better first, failed last.
+_VERDICT_ORDER = {"better": 0, "equivalent": 1, "undecided": 2, "worse": 3, "failed": 4}
 
 
-DEFAULT_TOP = 3
-DEFAULT_SEEDS = 8
+@dataclass(frozen=True)
+class RaceSettings:
+    """A race's resolved settings (flags over the spec's ``confirm`` over defaults)."""
+
+    top: int
+    round_seeds: int
+    max_seeds: int
+    alpha: float
+    delta: float
+    metric: str
+    episodes: int
+
+    @property
+    def rounds(self) -> int:
+        return self.max_seeds // self.round_seeds
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
 
 
-def settings(
-    spec: SweepSpec, top: int | None, seeds: int | None, episodes: int | None
-) -> dict[str, int]:
-    """What to confirm: the arguments given, else the spec's ``confirm``, else defaults
-    (the top 3 on 8 seeds, the search's episode budget)."""
-    from_spec = getattr(spec, "confirm", None)
-    return {
-        "top": top or (from_spec.top if from_spec else DEFAULT_TOP),
-        "seeds": seeds or (from_spec.seeds if from_spec else DEFAULT_SEEDS),
-        "episodes": episodes
-        or (from_spec.episodes if from_spec and from_spec.episodes else None)
-        or spec.trial.budget.episodes,
-    }
+FLAGS = {
+    "top": "--top",
+    "round_seeds": "--round-seeds",
+    "max_seeds": "--max-seeds",
+    "seeds": "--seeds",
+    "alpha": "--alpha",
+    "delta": "--delta",
+    "metric": "--metric",
+    "episodes": "--episodes",
+}
 
 
-def describe(plan: dict[str, Any]) -> str:
-    return (
-        f"top {plan['top']} configs on {plan['seeds']} fresh seeds (trial seed {plan['seed']})"
-        f" x {plan['episodes']} episodes"
+def settings(spec: SweepSpec, overrides: dict[str, Any]) -> RaceSettings:
+    """The race's settings: ``overrides`` (flags, None: not given) over the spec's
+    ``confirm`` over the defaults, validated as a spec's ``confirm`` is (errors name the
+    flag). ``seeds`` sets a fixed design: one round of that many seeds."""
+    given = {k: v for k, v in overrides.items() if v is not None}
+    base = {k: v for k, v in (spec.confirm or ConfirmConfig()).__dict__.items() if v is not None}
+    # A fixed design (``seeds``) and rounds exclude each other: a flag for one drops the
+    # spec's other; the spec's own fixed design stands for both of its round fields.
+    if "seeds" in given or "seeds" in base:
+        base.pop("round_seeds", None)
+        base.pop("max_seeds", None)
+    if given.keys() & {"round_seeds", "max_seeds"}:
+        base.pop("seeds", None)
+    try:
+        resolved = build_confirm({**base, **given}, spec.trial, "confirm")
+    except ConfigError as err:
+        key = err.path.removeprefix("confirm.")
+        if key in given:
+            raise ConfigError("", f"{FLAGS[key]}: {err.message}") from None
+        raise
+    return resolve(resolved, spec)
+
+
+def resolve(config: ConfirmConfig, spec: SweepSpec) -> RaceSettings:
+    round_seeds = config.seeds or config.round_seeds
+    max_seeds = config.seeds or config.max_seeds
+    return RaceSettings(
+        top=config.top,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        alpha=config.alpha,
+        delta=config.delta if config.delta is not None else DEFAULT_DELTA,
+        metric=config.metric,
+        episodes=config.episodes or spec.trial.budget.episodes,
     )
 
 
-def fresh_seed(used: set[int], start: int) -> int:
-    """The first trial seed from ``start`` on that no searched trial used."""
+def describe(plan: dict[str, Any]) -> str:
+    s = plan["settings"]
+    return (
+        f"{len(plan['candidates'])} candidate(s), rounds of {s['round_seeds']} fresh seeds up "
+        f"to {s['max_seeds']} x {s['episodes']} episodes; {s['metric']} Δ, α {s['alpha']:g} "
+        f"in all, δ {s['delta']:g}"
+    )
+
+
+def require_baseline(spec: SweepSpec) -> None:
+    """A race pairs every candidate with its scenario's baseline on the same seeds."""
+    if not spec.baseline:
+        raise ConfigError(
+            "baseline",
+            "is false: confirm races candidates against the paired baseline on the same "
+            "seeds; set `baseline: true`",
+        )
+
+
+def fresh_seeds(used: set[int], start: int, count: int) -> list[int]:
+    """``count`` trial seeds from ``start`` on that no searched trial used."""
+    out: list[int] = []
     seed = start % MAX_SEED
-    while seed in used:
+    while len(out) < count:
+        if seed not in used:
+            out.append(seed)
+            used.add(seed)
         seed = (seed + 1) % MAX_SEED
-    return seed
+    return out
 
 
 def make_plan(
-    spec: SweepSpec, summary: dict[str, Any], top: int, seeds: int, episodes: int
+    spec: SweepSpec, summary: dict[str, Any], race: RaceSettings, code: dict[str, Any]
 ) -> dict[str, Any]:
-    """Which configs to re-run and on what: the top ``top`` finished trials, fresh seeds.
-
-    Every run is a trial config (JSON-able): ``candidate-<i>`` for the i-th best trial,
-    ``baseline-<scenario>`` for the paired baseline of each scenario involved.
-    """
+    """The race's plan: the top ``race.top`` finished trials *of each scenario* (each
+    against its own scenario's baseline), every round's fresh trial seed, the code."""
+    require_baseline(spec)
     # A duplicate repeats another trial's config: confirming it twice wastes a slot.
     unique = [t for t in summary["trials"] if not t.get("duplicate_of")]
-    ranked = ranked_trials(spec, unique)[:top]
-    if not ranked:
+    chosen: list[dict[str, Any]] = []
+    for index in range(len(spec.scenarios)):
+        chosen += ranked_trials(spec, [t for t in unique if t["scenario"] == index])[: race.top]
+    if not chosen:
         raise SweepError("no finished trial to confirm yet")
-    used_seeds = {int(t["trial_config"]["seed"]) for t in summary["trials"]}
-    seed = fresh_seed(used_seeds, spec.trial.seed + FRESH_SEED_OFFSET)
-    overrides = {"seed": seed, "seeds": seeds, "budget.episodes": episodes}
-    runs: dict[str, dict[str, Any]] = {}
-    candidates = []
-    used_agents = {
+    used = {int(t["trial_config"]["seed"]) for t in summary["trials"]}
+    round_seeds = fresh_seeds(used, spec.trial.seed + FRESH_SEED_OFFSET, race.rounds)
+    searched_agents = {
         s for t in summary["trials"] for s in TrialConfig.from_dict(t["trial_config"]).seed_list
     }
-    for rank, trial in enumerate(ranked):
-        config = TrialConfig.from_dict(trial["trial_config"]).with_overrides(overrides)
-        if used_agents & set(config.seed_list):  # cannot happen; guards the promise
-            raise SweepError("confirmation seeds overlap the search's seeds")
-        name = f"candidate-{rank}"
-        runs[name] = config.to_dict()
+    race_agents: set[int] = set()
+    for seed in round_seeds:
+        agents = set(
+            TrialConfig().with_overrides({"seed": seed, "seeds": race.round_seeds}).seed_list
+        )
+        if agents & (searched_agents | race_agents):  # cannot happen; guards the promise
+            raise SweepError("race seeds overlap the search's or an earlier round's seeds")
+        race_agents |= agents
+    candidates = []
+    for rank, trial in enumerate(chosen):
         candidates.append(
             {
-                "run": name,
+                "run": f"candidate-{rank}",
                 "rank_searched": rank + 1,
                 "trial_id": trial["trial_id"],
                 "scenario": trial["scenario"],
@@ -104,26 +193,131 @@ def make_plan(
                 "trial_config": trial["trial_config"],
             }
         )
-    baselines = {}
-    if spec.baseline:
-        for scenario in sorted({c["scenario"] for c in candidates}):
-            sigma = spec.scenarios[scenario]
-            config = spec.scenario_trial(sigma).with_overrides({**overrides, "arm": "baseline"})
-            baselines[str(scenario)] = {
-                "run": f"baseline-{scenario}",
-                "key": baseline_key(config),
-                "obs_noise_std": sigma,
-            }
-            runs[f"baseline-{scenario}"] = config.to_dict()
+    baselines = {
+        str(s): {"run": f"baseline-{s}", "obs_noise_std": spec.scenarios[s]}
+        for s in sorted({c["scenario"] for c in candidates})
+    }
+    configs = {c["run"]: c["trial_config"] for c in candidates}
+    for ref in baselines.values():
+        configs[ref["run"]] = (
+            spec.scenario_trial(ref["obs_noise_std"]).with_overrides({"arm": "baseline"}).to_dict()
+        )
     return {
-        "asked": {"top": top, "seeds": seeds, "episodes": episodes},
-        "seed": seed,
-        "seeds": seeds,
-        "episodes": episodes,
-        "top": len(candidates),
+        "format": PLAN_FORMAT,
+        "settings": race.to_dict(),
+        "alpha_each": alpha_each(race.alpha, len(candidates)),
+        "code": code,
+        "rounds": [{"round": r, "seed": seed} for r, seed in enumerate(round_seeds)],
         "candidates": candidates,
         "baselines": baselines,
-        "runs": runs,
+        "configs": configs,
+    }
+
+
+def check_continue(
+    exp_dir: AnyPath,
+    spec: SweepSpec,
+    plan: dict[str, Any],
+    overrides: dict[str, Any],
+    code: dict[str, Any],
+) -> None:
+    """Refuse, in one line, to continue a race with other settings or under other code.
+
+    A race pools every round's seeds, so every round must come from the code (and the
+    CPU capability) the plan recorded: a continue after an edit would pool two codes'
+    numbers, or cache a baseline under a key for code that did not compute it.
+    """
+    folder = exp_dir / CONFIRM_DIR
+    if plan.get("format") != PLAN_FORMAT:
+        raise SweepError(
+            f"{folder} holds a confirmation from before the race; move that folder and "
+            f"{exp_dir / CONFIRM_FILE} away to race anew"
+        )
+    given = {k: v for k, v in overrides.items() if v is not None}
+    asked = settings(spec, given).to_dict() if given else {}
+    # Only what the flags set: a restated flag is no change. ``seeds`` sets both ends.
+    named = {"round_seeds", "max_seeds"} if "seeds" in given else set()
+    named |= set(given) - {"seeds"}
+    differ = [f"{k} {asked[k]}" for k in sorted(named) if asked[k] != plan["settings"][k]]
+    if differ:
+        raise SweepError(
+            f"{folder} already holds a race ({describe(plan)}), not {', '.join(differ)}: "
+            f"`aesweep confirm {exp_dir}` continues it; move that folder away to start another"
+        )
+    change = code_change(plan["code"], code, "this install")
+    if change:
+        raise SweepError(
+            f"{change}: a race pools every round's seeds, so it runs under one code and CPU "
+            f"capability; continue it from the commit it started on (or with "
+            f"ATEN_CPU_CAPABILITY={plan['code'].get('cpu_capability')}), or move {folder} "
+            "away to race anew"
+        )
+
+
+def run_config(plan: dict[str, Any], name: str, round_index: int) -> TrialConfig:
+    """Run ``name``'s trial config in round ``round_index``: its config on that round's
+    fresh seeds and the race's episode budget."""
+    s = plan["settings"]
+    return TrialConfig.from_dict(plan["configs"][name]).with_overrides(
+        {
+            "seed": plan["rounds"][round_index]["seed"],
+            "seeds": s["round_seeds"],
+            "budget.episodes": s["episodes"],
+        }
+    )
+
+
+def round_baseline_key(plan: dict[str, Any], name: str, round_index: int) -> str:
+    """The cache key of a baseline run of a round, for the code the race runs under."""
+    config = run_config(plan, name, round_index)
+    return baseline_key(config, baseline_code(plan["code"]))
+
+
+def baseline_code(code: dict[str, Any]) -> dict[str, object]:
+    """The part of a code fingerprint a baseline's cache key holds."""
+    return {
+        "source_sha256": code["baseline_source_sha256"],
+        "libraries": code["libraries"],
+        "cpu_capability": code["cpu_capability"],
+    }
+
+
+def code_change(plan_code: dict[str, Any], code: dict[str, Any] | None, where: str) -> str | None:
+    """One line when ``code`` is not the code the race runs under, else None."""
+    if code == plan_code:
+        return None
+    if code is None:
+        return f"{where} records no code fingerprint"
+    diffs = [k for k in sorted(set(plan_code) | set(code)) if plan_code.get(k) != code.get(k)]
+    detail = ", ".join(f"{k} {_short(plan_code.get(k))} -> {_short(code.get(k))}" for k in diffs)
+    return f"{where} ran under other code than the race ({detail})"
+
+
+def _short(value: Any) -> str:
+    text = value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+    return text[:12] if isinstance(value, str) and len(text) == 64 else text[:60]
+
+
+def small_result(result: dict[str, Any]) -> dict[str, Any]:
+    """What a round keeps of a run: per-seed returns (rounded) and metrics, its aggregate,
+    timing and code; no losses, no autoencoder curves, no checkpoints."""
+    per_seed = result["per_seed"]
+    kept = {
+        "returns": [[round(float(v), RETURN_DIGITS) for v in r] for r in per_seed["returns"]],
+        "episode_steps": per_seed["episode_steps"],
+        "eval_returns": per_seed["eval_returns"],
+        **{name: per_seed[name] for name in METRIC_NAMES},
+    }
+    return {
+        "arm": result["arm"],
+        "seeds": result["seeds"],
+        "config": result["config"],
+        "censoring": result.get("censoring"),
+        "per_seed": kept,
+        "aggregate": result["aggregate"],
+        "timing": result["timing"],
+        "resumes": result.get("resumes", []),
+        "code": result.get("code"),
     }
 
 
@@ -132,117 +326,260 @@ def load_plan(exp_dir: AnyPath) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def load_confirmation(exp_dir: AnyPath) -> dict[str, Any] | None:
-    path = exp_dir / CONFIRM_FILE
-    return json.loads(path.read_text()) if path.exists() else None
+def round_file(exp_dir: AnyPath, round_index: int) -> AnyPath:
+    return exp_dir / CONFIRM_DIR / ROUNDS_DIR / f"round-{round_index}.json"
 
 
-def run_results(exp_dir: AnyPath) -> dict[str, dict[str, Any]]:
-    """Finished runs of the confirmation: run name -> its full result (result.json)."""
-    out: dict[str, dict[str, Any]] = {}
-    folder = exp_dir / CONFIRM_DIR
-    if not folder.exists():
-        return out
-    for trial_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
+def load_rounds(exp_dir: AnyPath, plan: dict[str, Any]) -> list[dict[str, Any]]:
+    """The finished rounds, in order (a round's file is written once it finished)."""
+    out = []
+    for r in range(len(plan["rounds"])):
+        path = round_file(exp_dir, r)
+        if not path.exists():
+            break
+        record = json.loads(path.read_text())
+        if record.get("round") != r or record.get("seed") != plan["rounds"][r]["seed"]:
+            raise SweepError(f"{path}: not this race's round {r} (its seed is not the plan's)")
+        for name, run in record["runs"].items():
+            change = code_change(plan["code"], run.get("code"), f"{path}'s {name}")
+            if change:
+                raise SweepError(f"{change}; it cannot be pooled with the race's")
+        out.append(record)
+    return out
+
+
+def round_results(round_dir: AnyPath) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """A round's finished runs, from its Tune folder: run name -> full result (the
+    result.json of its final checkpoint), and run name -> reason for those that failed."""
+    results: dict[str, dict[str, Any]] = {}
+    failed: dict[str, str] = {}
+    if not round_dir.exists():
+        return results, failed
+    for trial_dir in sorted((p for p in round_dir.iterdir() if p.is_dir()), key=str):
         params_file = trial_dir / "params.json"
         if not params_file.exists():
             continue
         name = json.loads(params_file.read_text()).get("run")
         finals: list[AnyPath] = sorted(trial_dir.glob("checkpoint_*/result.json"), key=str)
+        failures: list[AnyPath] = sorted(trial_dir.glob(f"checkpoint_*/{FAILED_FILE}"), key=str)
         if name and finals:
-            out[name] = json.loads(finals[-1].read_text())
-    return out
+            results[name] = json.loads(finals[-1].read_text())
+        elif name and failures:
+            failed[name] = str(json.loads(failures[-1].read_text())["reason"])
+    return results, failed
 
 
-def summarize_confirmation(
-    spec: SweepSpec, plan: dict[str, Any], results: dict[str, dict[str, Any]]
-) -> dict[str, Any]:
-    """Searched and confirmed figures side by side, candidates ranked on the fresh seeds."""
-    from aesweep.pipeline import compare  # torch: only when a confirmation is summarised
+def load_confirmation(exp_dir: AnyPath) -> dict[str, Any] | None:
+    """The race so far (``confirm.json``), or None; an older, fixed-seed confirmation
+    (before the race) comes back with ``format`` missing."""
+    path = exp_dir / CONFIRM_FILE
+    return json.loads(path.read_text()) if path.exists() else None
 
-    objective = spec.objectives[0]
-    rows = []
-    for candidate in plan["candidates"]:
-        result = results.get(candidate["run"])
-        row = {k: v for k, v in candidate.items() if k != "run"}
-        row["finished"] = result is not None
-        if result is not None:
-            confirmed: dict[str, Any] = {
-                "metrics": {k: v["iqm"] for k, v in result["aggregate"].items()},
-                "censoring": result.get("censoring"),
-                "aggregate": result["aggregate"],
-                "agent_seeds": result["seeds"],
-            }
-            base_ref = plan["baselines"].get(str(candidate["scenario"]))
-            baseline = results.get(base_ref["run"]) if base_ref else None
-            if baseline is not None:
-                confirmed["gain"] = compare(result, baseline, plan["seed"])
-            row["confirmed"] = confirmed
-        rows.append(row)
 
-    def score(row: dict[str, Any]) -> tuple[int, float]:
-        if not row["finished"]:
-            return (1, 0.0)
-        value = _objective(row["confirmed"], objective.metric)
-        if value is None:
-            return (1, 0.0)
-        return (0, value if objective.mode == "min" else -value)
+def is_race(confirmation: dict[str, Any] | None) -> bool:
+    return bool(confirmation) and confirmation.get("format") == PLAN_FORMAT  # type: ignore[union-attr]
 
-    ranked = sorted(rows, key=score)
-    for rank, row in enumerate(ranked):
-        row["rank_confirmed"] = rank + 1 if row["finished"] else None
-    best = next((r for r in ranked if r["finished"]), None)
+
+def round_runs(plan: dict[str, Any], live: list[str]) -> list[str]:
+    """The runs of a round for the live candidates: each, and their scenarios' baselines."""
+    by_run = {c["run"]: c for c in plan["candidates"]}
+    scenarios = sorted({by_run[name]["scenario"] for name in live})
+    return [*live, *(plan["baselines"][str(s)]["run"] for s in scenarios)]
+
+
+def _signed(metric: str) -> float:
+    """Δ's sign: positive is better whatever the metric's direction."""
+    return -1.0 if is_lower_better(metric) else 1.0
+
+
+def pooled(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One arm's rounds as one result: per-seed lists concatenated in seed order."""
+    first = runs[0]
+    per_seed = {key: [v for run in runs for v in run["per_seed"][key]] for key in first["per_seed"]}
     return {
-        "seed": plan["seed"],
-        "seeds": plan["seeds"],
-        "episodes": plan["episodes"],
-        "top": plan["top"],
-        "objective": {"metric": objective.metric, "mode": objective.mode},
-        "finished": all(r["finished"] for r in rows),
-        "candidates": ranked,
-        "best": best,
-        "baselines": {
-            s: {**b, "aggregate": (results.get(b["run"]) or {}).get("aggregate")}
-            for s, b in plan["baselines"].items()
-        },
+        "arm": first["arm"],
+        "seeds": [s for run in runs for s in run["seeds"]],
+        "config": first["config"],
+        "censoring": first.get("censoring"),
+        "per_seed": per_seed,
     }
 
 
-def _objective(confirmed: dict[str, Any], metric: str) -> float | None:
-    gain = confirmed.get("gain") or {}
-    if metric == "gain":
-        value = ((gain.get("aggregate") or {}).get("gain") or {}).get("geometric_mean")
-    elif metric == "probability_of_improvement":
-        value = (gain.get("probability_of_improvement") or {}).get("episodes_to_threshold")
-    else:
-        value = confirmed["metrics"].get(metric)
-    return None if value is None else float(value)
+def race_state(
+    spec: SweepSpec, plan: dict[str, Any], rounds: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """The race after the finished ``rounds``: every candidate's Δ so far, its sequence
+    and decision, which candidates are still live, the ranking, the best, the cost."""
+    s = plan["settings"]
+    metric, sign = s["metric"], _signed(s["metric"])
+    secondary = [(m, _signed(m)) for m, _ in ranking(spec) if m != metric and m in METRIC_NAMES]
+    rows = []
+    for candidate in plan["candidates"]:
+        name = candidate["run"]
+        base_name = plan["baselines"][str(candidate["scenario"])]["run"]
+        arm_runs, base_runs, rounds_run, failure = [], [], [], None
+        for record in rounds:
+            failed = record.get("failed", {})
+            if name not in record["runs"] and name not in failed:
+                continue  # decided (or failed) before this round: not run in it
+            if name in failed:
+                failure = failed[name]
+                break
+            if base_name in failed:  # this round's Δ cannot be formed
+                failure = f"its baseline failed: {failed[base_name]}"
+                break
+            arm_runs.append(record["runs"][name])
+            base_runs.append(record["runs"][base_name])
+            rounds_run.append(record["round"])
+        deltas = [
+            sign * (a - b)
+            for arm, base in zip(arm_runs, base_runs, strict=True)
+            for a, b in zip(arm["per_seed"][metric], base["per_seed"][metric], strict=True)
+        ]
+        settings_ = {
+            "alpha": plan["alpha_each"],
+            "round_seeds": s["round_seeds"],
+            "max_seeds": s["max_seeds"],
+        }
+        decision, sequence = decide_with_sequence(deltas, delta=s["delta"], **settings_)
+        verdict = "failed" if failure else decision.verdict
+        row = {k: v for k, v in candidate.items() if k != "run"}
+        row |= {
+            "run": name,
+            "verdict": verdict,
+            "failure": failure,
+            "decision": decision.to_dict(),
+            "seeds": len(deltas),
+            "rounds": rounds_run,
+            "deltas": deltas,
+            "sequence": [look.__dict__ for look in sequence],
+            "live": failure is None
+            and decision.verdict == "undecided"
+            and len(deltas) < s["max_seeds"],
+            "tie_breaks": {},
+        }
+        if arm_runs:
+            arm, base = pooled(arm_runs), pooled(base_runs)
+            row["comparison"] = compare_results(arm, base, plan["rounds"][0]["seed"]).to_dict()
+            row["aggregate"] = {
+                m: {"mean": float(np.mean(arm["per_seed"][m]))} for m in METRIC_NAMES
+            }
+            row["tie_breaks"] = {
+                m: float(np.mean(np.subtract(arm["per_seed"][m], base["per_seed"][m])) * sg)
+                for m, sg in secondary
+            }
+        rows.append(row)
+
+    def order(row: dict[str, Any]) -> tuple[Any, ...]:
+        # Decided better first; then the race metric's mean Δ; ties (every seed censored,
+        # say) by the stated second metric's Δ, never by the searched order alone.
+        mean = row["decision"]["mean"]
+        ties = [-row["tie_breaks"].get(m, -np.inf) for m, _ in secondary]
+        return (
+            _VERDICT_ORDER[row["verdict"]],
+            -(mean if mean is not None else -np.inf),
+            *ties,
+            row["rank_searched"],
+        )
+
+    ranked = sorted(rows, key=order)
+    for rank, row in enumerate(ranked):
+        row["rank_confirmed"] = rank + 1
+    better = [r for r in ranked if r["verdict"] == "better"]
+    # With none decided better: the best point estimate among those not decided worse
+    # (nor failed), by mean Δ alone; with none such, no best (the race found none).
+    estimates = sorted(
+        (r for r in ranked if r["verdict"] in ("equivalent", "undecided") and r["seeds"]),
+        key=lambda r: (-r["decision"]["mean"], *order(r)[2:]),
+    )
+    best = better[0] if better else (estimates[0] if estimates else None)
+    live = [r["run"] for r in ranked if r["live"]]
+    finished = not live or len(rounds) >= len(plan["rounds"])
+    return {
+        "format": PLAN_FORMAT,
+        "settings": s,
+        "alpha_each": plan["alpha_each"],
+        "rounds_done": len(rounds),
+        "rounds_planned": len(plan["rounds"]),
+        "round_seeds": [r["seed"] for r in plan["rounds"][: len(rounds)]],
+        "finished": finished,
+        "live": [] if finished else live,
+        "candidates": ranked,
+        "best": best,
+        "best_decided": bool(better),
+        "verdict_counts": {v: sum(r["verdict"] == v for r in ranked) for v in _VERDICT_ORDER},
+        "ranking": [f"verdict ({', '.join(_VERDICT_ORDER)})", f"{metric} Δ mean desc"]
+        + [f"{m} Δ mean desc" for m, _ in secondary]
+        + ["searched rank asc"],
+        "baselines": {
+            key: {
+                **ref,
+                "seeds": sum(
+                    len(r["runs"][ref["run"]]["seeds"]) for r in rounds if ref["run"] in r["runs"]
+                ),
+            }
+            for key, ref in plan["baselines"].items()
+        },
+        "cost": cost(plan, rounds),
+        "code": plan["code"],
+    }
 
 
-def objective_text(row: dict[str, Any], metric: str, which: str) -> str:
-    """The objective of a candidate, ``searched`` or ``confirmed``, as a table shows it:
-    ``> N`` / ``> C`` where censored, the gain with its bound mark, ``-`` when missing."""
-    from aesweep.metrics import format_gain, format_number, format_stat
+def cost(plan: dict[str, Any], rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    """Seeds and core-hours the race used, against a fixed design of every candidate and
+    baseline on ``max_seeds`` seeds (its core time estimated per seed from the runs)."""
+    s = plan["settings"]
+    arms = [c["run"] for c in plan["candidates"]] + [b["run"] for b in plan["baselines"].values()]
+    used_seeds = 0
+    core_s = 0.0
+    per_seed_s: dict[str, list[float]] = {}
+    cached_seeds = 0
+    for record in rounds:
+        cpus = float(record.get("cpus_per_trial", 1.0))
+        for name, run in record["runs"].items():
+            wall = float(run["timing"]["wall_s"]) * cpus
+            if run.get("cached"):  # computed earlier, by another sweep: not run here
+                cached_seeds += len(run["seeds"])
+            else:
+                used_seeds += len(run["seeds"])
+                core_s += wall
+            per_seed_s.setdefault(name, []).append(wall / len(run["seeds"]))
+    # A fixed design runs every arm on max_seeds seeds; an arm's core time per seed is
+    # its mean over the rounds it ran (an arm that never ran: the others' mean).
+    per_arm = {name: float(np.mean(v)) for name, v in per_seed_s.items()}
+    fixed_s = None
+    if per_arm:
+        typical = float(np.mean(list(per_arm.values())))
+        fixed_s = sum(per_arm.get(a, typical) for a in arms) * s["max_seeds"]
+    return {
+        "seeds": used_seeds,
+        "cached_seeds": cached_seeds,
+        "fixed_design_seeds": len(arms) * s["max_seeds"],
+        "core_hours": core_s / 3600,
+        "fixed_design_core_hours": None if fixed_s is None else fixed_s / 3600,
+    }
 
-    part = row.get(which)
-    if not part:
+
+def verdict_text(row: dict[str, Any], delta: float) -> str:
+    """A candidate's decision in words, as status and report show it."""
+    if row["verdict"] == "failed":
+        return f"failed: {row['failure']}"
+    if row["verdict"] == "equivalent":
+        return f"equivalent (no effect larger than ±{delta:g})"
+    if row["verdict"] == "undecided" and row["live"]:
+        return "racing"
+    return row["verdict"]
+
+
+def bounds_text(decision: dict[str, Any], digits: int = 1) -> str:
+    """``+12.3 [−4.0, 28.1]``: the mean Δ and the sequence's bounds (∞ before any)."""
+    mean = decision.get("mean")
+    if mean is None:
         return "-"
-    censor = part.get("censoring") or {}
-    above = {
-        "episodes_to_threshold": censor.get("episodes"),
-        "steps_to_threshold": censor.get("step_ceiling"),
-    }.get(metric)
-    if metric in ("gain", "probability_of_improvement"):
-        gain = part.get("gain") or {}
-        if which == "confirmed":
-            if metric == "gain":
-                return format_gain((gain.get("aggregate") or {}).get("gain"))
-            value = (gain.get("probability_of_improvement") or {}).get("episodes_to_threshold")
-        else:
-            if metric == "gain":
-                return format_gain(gain)
-            value = gain.get("probability_of_improvement")
-        return format_number(value, 2)
-    if which == "confirmed":
-        return format_stat(part["aggregate"].get(metric), 1, above)
-    return format_number(part["metrics"].get(metric), 1, above)
+
+    def num(v: float | None, sign: str) -> str:
+        return f"{sign}∞" if v is None or not np.isfinite(v) else f"{v:+.{digits}f}"
+
+    return (
+        f"{mean:+.{digits}f} [{num(decision.get('lower'), '−')}, {num(decision.get('upper'), '+')}]"
+    )

@@ -1,8 +1,11 @@
-"""What a cached result was computed with: aesweep's own source and the libraries' versions.
+"""What a cached result was computed with: aesweep's own source, the libraries' versions
+and the CPU's instruction set.
 
 A baseline cached under a key is reused by every later sweep with that key, so the key
 must change whenever the code that produced it could: the source text of every module
-a baseline's result depends on, and the versions of the numerical libraries under it.
+a baseline's result depends on, the versions of the numerical libraries under it, and
+the CPU capability torch dispatches its kernels for (``ATEN_CPU_CAPABILITY``: the same
+code and versions give other weights under ``default`` than under ``avx2``).
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ import importlib.metadata
 from pathlib import Path
 
 # The modules a baseline's result depends on (the autoencoder is not among them).
-# (jsonio: how numbers are stored; trainable: how a baseline trial runs and reports.)
+# (jsonio: how numbers are stored; trainable: how a baseline trial runs and reports;
+# fingerprint: what a result records it was computed with.)
 BASELINE_MODULES = (
     "config",
     "env",
@@ -24,6 +28,7 @@ BASELINE_MODULES = (
     "pipeline",
     "jsonio",
     "trainable",
+    "fingerprint",
 )
 # A trial's result depends on these too.
 TRIAL_MODULES = (*BASELINE_MODULES, "autoencoder")
@@ -60,17 +65,40 @@ def library_versions(names: tuple[str, ...] = LIBRARIES) -> dict[str, str]:
     return out
 
 
+def cpu_capability() -> str:
+    """The instruction set torch's CPU kernels run with ("AVX2", "DEFAULT", ...); it
+    honours ``ATEN_CPU_CAPABILITY``, which can only lower it."""
+    import torch
+
+    return str(torch.backends.cpu.get_cpu_capability())
+
+
 def baseline_fingerprint(
     package_dir: Path = PACKAGE_DIR, backend: str = "gymnasium"
 ) -> dict[str, object]:
     return {
         "source_sha256": source_fingerprint(BASELINE_MODULES, package_dir),
         "libraries": library_versions(libraries(backend)),
+        "cpu_capability": cpu_capability(),
+    }
+
+
+def code_fingerprint(
+    backend: str = "gymnasium", package_dir: Path = PACKAGE_DIR
+) -> dict[str, object]:
+    """What a result is computed with (``result["code"]``): the source of a trial's and of
+    a baseline's modules, the libraries' versions and the CPU capability."""
+    return {
+        "source_sha256": source_fingerprint(TRIAL_MODULES, package_dir),
+        "baseline_source_sha256": source_fingerprint(BASELINE_MODULES, package_dir),
+        "libraries": library_versions(libraries(backend)),
+        "cpu_capability": cpu_capability(),
     }
 
 
 def result_key(config_data: dict[str, object], package_dir: Path = PACKAGE_DIR) -> str:
-    """Identity of a trial's result: its resolved config (seeds included) and the code.
+    """Identity of a trial's result: its resolved config (seeds included), the code and
+    the CPU capability.
 
     Runs are deterministic, so two trials with one key have the same result.
     """
@@ -82,5 +110,6 @@ def result_key(config_data: dict[str, object], package_dir: Path = PACKAGE_DIR) 
         "config": config_data,
         "source_sha256": source_fingerprint(TRIAL_MODULES, package_dir),
         "libraries": library_versions(libraries(backend)),
+        "cpu_capability": cpu_capability(),
     }
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:24]

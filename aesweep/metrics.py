@@ -15,10 +15,15 @@ threshold T:
 - Paired with the baseline on the same seeds, per seed: ``ratio`` = baseline e2t /
   augmented e2t and ``auc_delta`` = augmented auc − baseline auc. ``gain`` = the
   geometric mean of the ratios (exp of the mean log ratio) with a 95 % percentile
-  bootstrap CI; ``auc_delta`` as IQM with its CI.
+  bootstrap CI; ``auc_delta`` as IQM with its CI. One function pairs two arms,
+  :func:`compare_arms`, from per-seed figures (:class:`ArmSeeds`) that a full result and
+  a trial's Tune report both give; the trial, the summary, the report and ``confirm``
+  all use it.
 - A ratio against a censored e2t is a bound (:func:`ratio_bounds`): baseline censored →
   the true ratio is at least the computed one ("lower"); augmented censored → at most
-  ("upper"); both → undetermined ("unknown").
+  ("upper"); both → undetermined ("unknown"). A seed that did not reach T is only known
+  to need more than N episodes if it ran all N: one ended early (a step cap, a scheduler)
+  makes its ratio's bound unknown.
 - Across seeds: mean, IQM (25 % trimmed mean) and a 95 % percentile-bootstrap CI;
   probability of improvement over all pairs, ties counting a half.
 """
@@ -33,6 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import stats
+
+from aesweep.seeding import stream
 
 if TYPE_CHECKING:
     from aesweep.config import TrialConfig
@@ -282,51 +289,281 @@ def combined_bound(bounds: Sequence[str]) -> str:
     return kinds.pop() if len(kinds) == 1 and "unknown" not in kinds else "unknown"
 
 
-def paired_gain(
+# The per-seed metrics two arms are compared on (probability of improvement).
+PAIRED_METRICS = (
+    "episodes_to_threshold",
+    "steps_to_threshold",
+    "auc",
+    "early_return",
+    "final_return",
+)
+
+
+@dataclass(frozen=True)
+class ArmSeeds:
+    """One arm's per-seed figures: what a paired comparison needs from it.
+
+    ``episodes``: per seed, how many episodes its figures cover; a seed is complete when
+    that is all N. ``episodes_to_threshold`` is always known, the other metrics of
+    :data:`PAIRED_METRICS` where the source has them. A full result gives them
+    (:meth:`from_result`), and so does a trial's Tune report (:meth:`from_report`, whose
+    fields :meth:`report_fields` writes).
+    """
+
+    episodes: tuple[int, ...]
+    episodes_to_threshold: tuple[float, ...]
+    steps_to_threshold: tuple[float, ...] | None = None
+    auc: tuple[float, ...] | None = None
+    early_return: tuple[float, ...] | None = None
+    final_return: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name in PAIRED_METRICS:
+            values = getattr(self, name)
+            if values is not None and len(values) != len(self.episodes):
+                raise ValueError(f"{name}: one value per seed expected ({len(self.episodes)})")
+
+    def complete(self, budget_episodes: int) -> tuple[bool, ...]:
+        """Per seed: did it run all N episodes (a step cap or a scheduler can end it early)."""
+        return tuple(int(n) >= budget_episodes for n in self.episodes)
+
+    @classmethod
+    def from_result(cls, result: Mapping[str, Any], episodes: int | None = None) -> ArmSeeds:
+        """From an arm's full result (``result["per_seed"]``, ``result["config"]``).
+
+        ``episodes``: to pair with a report over a trial's first ``episodes`` episodes,
+        compare like with like: auc, early and final return over this arm's first
+        ``episodes`` too. Episodes and steps to threshold stay the full run's (a running
+        report censors them at the full budget), and so does each seed's completeness.
+        """
+        per_seed = result["per_seed"]
+        returns = per_seed["returns"]
+        values = {
+            name: tuple(per_seed[name]) if per_seed.get(name) is not None else None
+            for name in PAIRED_METRICS
+        }
+        if episodes is not None and any(len(r) > episodes for r in returns):
+            config = result["config"]
+            window = int(config["metrics"]["window"])
+            early = max(1, int(config["budget"]["episodes"]) // 4)
+            heads = [list(r[:episodes]) for r in returns]
+            values["auc"] = tuple(early_return(h, len(h)) for h in heads)  # the mean of all
+            values["early_return"] = tuple(early_return(h, early) for h in heads)
+            values["final_return"] = tuple(early_return(h[-window:], window) for h in heads)
+        return cls(episodes=tuple(len(r) for r in returns), **values)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_report(cls, report: Mapping[str, Any], budget_episodes: int) -> ArmSeeds:
+        """From a trial's running or final Tune report (its ``per_seed_*`` fields).
+
+        A report from before ``per_seed_episodes`` has one flag for every seed: complete
+        iff ``finished_budget``.
+        """
+        e2t = tuple(report["per_seed_episodes_to_threshold"])
+        episodes = report.get("per_seed_episodes")
+        if episodes is None:
+            done = min(int(report.get("episodes") or 0), budget_episodes - 1)
+            episodes = [budget_episodes if report.get("finished_budget") else done] * len(e2t)
+        values = {
+            name: tuple(report[f"per_seed_{name}"])
+            if report.get(f"per_seed_{name}") is not None
+            else None
+            for name in PAIRED_METRICS
+            if name != "episodes_to_threshold"
+        }
+        return cls(tuple(int(n) for n in episodes), e2t, **values)
+
+    def report_fields(self) -> dict[str, list[Any]]:
+        """The ``per_seed_*`` fields of a Tune report that :meth:`from_report` reads."""
+        out: dict[str, list[Any]] = {"per_seed_episodes": list(self.episodes)}
+        for name in PAIRED_METRICS:
+            values = getattr(self, name)
+            if values is not None:
+                out[f"per_seed_{name}"] = list(values)
+        return out
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
+
+
+def _interval(ci: tuple[float, float] | None) -> list[float] | None:
+    return list(ci) if ci is not None else None
+
+
+@dataclass(frozen=True)
+class Gain:
+    """Per-seed ratios baseline e2t / augmented e2t, their geometric mean, CI and bound.
+
+    ``ratio_bound`` per seed and ``bound`` overall (:func:`ratio_bounds`,
+    :func:`combined_bound`): exact, lower, upper or unknown.
+    """
+
+    ratio: tuple[float, ...]
+    ratio_bound: tuple[str, ...]
+    geometric_mean: float | None
+    ci95: tuple[float, float] | None
+    bound: str
+    censored_baseline_seeds: int
+
+    @property
+    def is_lower_bound(self) -> bool:
+        return self.bound == "lower"
+
+    def to_dict(self) -> dict[str, Any]:
+        """As :func:`format_gain` reads it; ``per_seed``: the ratios."""
+        return {
+            "per_seed": list(self.ratio),
+            "ratio_bound": list(self.ratio_bound),
+            "geometric_mean": self.geometric_mean,
+            "ci95": _interval(self.ci95),
+            "bound": self.bound,
+            "is_lower_bound": self.is_lower_bound,
+            "censored_baseline_seeds": self.censored_baseline_seeds,
+        }
+
+
+@dataclass(frozen=True)
+class Delta:
+    """Per seed augmented − baseline, with its mean, IQM and the IQM's 95 % CI."""
+
+    per_seed: tuple[float, ...]
+    mean: float | None
+    iqm: float | None
+    ci95: tuple[float, float] | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """As :func:`format_stat` reads it."""
+        return {
+            "per_seed": [_finite_or_none(v) for v in self.per_seed],
+            "mean": self.mean,
+            "iqm": self.iqm,
+            "ci95": _interval(self.ci95),
+        }
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """An augmented arm against its baseline on the same seeds: :func:`compare_arms`.
+
+    ``auc_delta`` is None when an arm has no per-seed auc; ``probability_of_improvement``
+    holds every metric of :data:`PAIRED_METRICS` both arms have; ``*_complete``: per
+    seed, whether it ran all N episodes.
+    """
+
+    gain: Gain
+    auc_delta: Delta | None
+    probability_of_improvement: dict[str, float]
+    baseline_complete: tuple[bool, ...]
+    augmented_complete: tuple[bool, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able: ``gain``, ``auc_delta``, ``probability_of_improvement``, ``complete``."""
+        return {
+            "gain": self.gain.to_dict(),
+            "auc_delta": self.auc_delta.to_dict() if self.auc_delta is not None else None,
+            "probability_of_improvement": dict(self.probability_of_improvement),
+            "complete": {
+                "baseline": list(self.baseline_complete),
+                "augmented": list(self.augmented_complete),
+            },
+        }
+
+
+def compare_arms(
+    baseline: ArmSeeds, augmented: ArmSeeds, budget_episodes: int, seed: int
+) -> Comparison:
+    """The paired comparison of an augmented arm with its baseline, seed by seed.
+
+    The gain (geometric mean of the per-seed ratios baseline e2t / augmented e2t, its
+    95 % bootstrap CI and how censoring bounds it: a seed reached T iff its e2t <= N,
+    and one that did not is only known to need more than N episodes if it ran all N),
+    the AUC Δ (augmented − baseline, IQM and CI) and the probability of improvement of
+    every metric both arms have. The bootstrap draws from ``stream(seed, "bootstrap")``,
+    the gain's first, then the AUC Δ's.
+    """
+    if len(baseline.episodes) != len(augmented.episodes):
+        raise ValueError("paired arms must have the same seeds")
+    boot = stream(seed, "bootstrap")
+    base_complete = baseline.complete(budget_episodes)
+    aug_complete = augmented.complete(budget_episodes)
+    gain = _gain(
+        baseline.episodes_to_threshold,
+        augmented.episodes_to_threshold,
+        budget_episodes,
+        boot,
+        base_complete,
+        aug_complete,
+    )
+    delta = None
+    if baseline.auc is not None and augmented.auc is not None:
+        delta = _delta(baseline.auc, augmented.auc, boot)
+    improvement = {}
+    for name in PAIRED_METRICS:
+        base, aug = getattr(baseline, name), getattr(augmented, name)
+        if base is not None and aug is not None:
+            improvement[name] = probability_of_improvement(aug, base, is_lower_better(name))
+    return Comparison(gain, delta, improvement, base_complete, aug_complete)
+
+
+def compare_results(
+    result: Mapping[str, Any], baseline: Mapping[str, Any], seed: int
+) -> Comparison:
+    """:func:`compare_arms` of two arms' full results, checked to be paired: the same
+    seeds, budget, scenario, DQN and metrics settings."""
+    if result["seeds"] != baseline["seeds"]:
+        raise ValueError("paired arms must run on the same seeds")
+    for part in ("budget", "scenario", "dqn", "metrics"):
+        if result["config"][part] != baseline["config"][part]:
+            raise ValueError(f"paired arms must run with the same {part} settings")
+    episodes = int(result["config"]["budget"]["episodes"])
+    return compare_arms(
+        ArmSeeds.from_result(baseline), ArmSeeds.from_result(result), episodes, seed
+    )
+
+
+def _gain(
     baseline_e2t: Sequence[float],
     augmented_e2t: Sequence[float],
     budget_episodes: int,
     rng: np.random.Generator,
-    baseline_complete: Sequence[bool] | None = None,
-    augmented_complete: Sequence[bool] | None = None,
-) -> dict[str, Any]:
-    """The gain: geometric mean of per-seed e2t ratios, its bootstrap CI and its bound.
-
-    A seed reached T iff its e2t <= N (``budget_episodes``). ``bound`` (and
-    ``is_lower_bound``) say whether the figure is exact or only a bound on the truth;
-    ``*_complete``: per seed, whether it ran all N episodes (default: yes).
-    """
+    baseline_complete: Sequence[bool],
+    augmented_complete: Sequence[bool],
+) -> Gain:
     base = np.asarray(baseline_e2t, dtype=np.float64)
     aug = np.asarray(augmented_e2t, dtype=np.float64)
-    if base.shape != aug.shape:
-        raise ValueError("paired arms must have one e2t per seed each")
     ratio = base / aug
     log = np.log(ratio)
     ci = bootstrap_ci(log, _mean, rng)
     bounds = ratio_bounds(
         base <= budget_episodes,
         aug <= budget_episodes,
-        None if baseline_complete is None else np.asarray(baseline_complete, dtype=bool),
-        None if augmented_complete is None else np.asarray(augmented_complete, dtype=bool),
+        np.asarray(baseline_complete, dtype=bool),
+        np.asarray(augmented_complete, dtype=bool),
     )
     bound = combined_bound(bounds)
-    return {
-        "per_seed": ratio.tolist(),
-        "ratio_bound": bounds,
-        "geometric_mean": float(np.exp(log.mean())) if log.size else None,
-        "ci95": [math.exp(ci[0]), math.exp(ci[1])] if ci else None,
-        "bound": bound,
-        "is_lower_bound": bound == "lower",
-        "censored_baseline_seeds": int(np.sum(base > budget_episodes)),
-    }
+    return Gain(
+        ratio=tuple(float(r) for r in ratio),
+        ratio_bound=tuple(bounds),
+        geometric_mean=float(np.exp(log.mean())) if log.size else None,
+        ci95=(math.exp(ci[0]), math.exp(ci[1])) if ci else None,
+        bound=bound,
+        censored_baseline_seeds=int(np.sum(base > budget_episodes)),
+    )
 
 
-def auc_delta(
+def _delta(
     baseline_auc: Sequence[float], augmented_auc: Sequence[float], rng: np.random.Generator
-) -> dict[str, Any]:
-    """Per seed augmented auc − baseline auc, with its mean, IQM and CI."""
+) -> Delta:
     delta = np.asarray(augmented_auc, dtype=np.float64) - np.asarray(baseline_auc, np.float64)
-    return {"per_seed": delta.tolist(), **aggregate(delta, rng)}
+    stats_ = aggregate(delta, rng)
+    ci = stats_["ci95"]
+    return Delta(
+        per_seed=tuple(float(d) for d in delta),
+        mean=stats_["mean"],
+        iqm=stats_["iqm"],
+        ci95=(ci[0], ci[1]) if ci else None,
+    )
 
 
 def format_number(value: Any, digits: int = 1, censored_above: float | None = None) -> str:
@@ -355,7 +592,7 @@ def format_stat(
 
 
 def format_gain(gain: Mapping[str, Any] | None, digits: int = 2, ci: bool = True) -> str:
-    """``≥ value [low, high]`` of a :func:`paired_gain` result (mark: its bound), or ``-``."""
+    """``≥ value [low, high]`` of a :class:`Gain` as a dict (mark: its bound), or ``-``."""
     if not gain or gain.get("geometric_mean") is None:
         return "-"
     text = BOUND_MARKS[gain.get("bound", "exact")] + f"{gain['geometric_mean']:.{digits}f}"

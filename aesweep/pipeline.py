@@ -16,15 +16,13 @@ from aesweep.autoencoder import pretrain
 from aesweep.config import TrialConfig
 from aesweep.dqn import Progress, train_dqn
 from aesweep.env import env_dims
+from aesweep.fingerprint import code_fingerprint
 from aesweep.metrics import (
     METRIC_NAMES,
     aggregate,
-    auc_delta,
     censoring,
+    compare_results,
     iqm_is_lower_bound,
-    is_lower_better,
-    paired_gain,
-    probability_of_improvement,
     seed_metrics,
 )
 from aesweep.seeding import stream
@@ -72,6 +70,7 @@ def run_arm(
         "config": config.to_dict(),
         "arm": config.arm,
         "seeds": config.seed_list,
+        "code": code_fingerprint(config.scenario.backend),  # what it was computed with
         **score_arm(
             config, run.returns, run.episode_steps, run.eval_returns, run.losses, run.resumes
         ),
@@ -133,35 +132,16 @@ def score_arm(
 
 
 def compare(result: dict[str, Any], baseline: dict[str, Any], seed: int) -> dict[str, Any]:
-    """An AE arm against its paired baseline (same seeds, scenario and budget).
+    """An AE arm against its paired baseline (same seeds, scenario and budget), as stored
+    in ``result.json``: :func:`aesweep.metrics.compare_results` as a dict.
 
     ``per_seed``: ``ratio`` (baseline e2t / augmented e2t), ``ratio_bound`` (exact,
     lower, upper, unknown: how censoring bounds the ratio) and ``auc_delta``;
-    ``aggregate``: ``gain`` (:func:`aesweep.metrics.paired_gain` without its per-seed
-    lists) and ``auc_delta`` (mean, IQM, CI); ``probability_of_improvement`` per metric.
+    ``aggregate``: ``gain`` (:class:`aesweep.metrics.Gain` without its per-seed lists)
+    and ``auc_delta`` (mean, IQM, CI); ``probability_of_improvement`` per metric.
     """
-    if result["seeds"] != baseline["seeds"]:
-        raise ValueError("paired arms must run on the same seeds")
-    for part in ("budget", "scenario", "dqn", "metrics"):
-        if result["config"][part] != baseline["config"][part]:
-            raise ValueError(f"paired arms must run with the same {part} settings")
-    aug, base = result["per_seed"], baseline["per_seed"]
-    boot = stream(seed, "bootstrap")
-    episodes = result["config"]["budget"]["episodes"]
-    gain = paired_gain(
-        base["episodes_to_threshold"],
-        aug["episodes_to_threshold"],
-        episodes,
-        boot,
-        [len(r) >= episodes for r in base["returns"]],  # a step cap can end a seed early
-        [len(r) >= episodes for r in aug["returns"]],
-    )
-    delta = auc_delta(base["auc"], aug["auc"], boot)
-    improvement = {
-        name: probability_of_improvement(aug[name], base[name], is_lower_better(name))
-        for name in _IMPROVEMENT_METRICS
-        if name in aug and name in base
-    }
+    comparison = compare_results(result, baseline, seed).to_dict()
+    gain, delta = comparison["gain"], comparison["auc_delta"]
     return {
         "per_seed": {
             "ratio": gain.pop("per_seed"),
@@ -169,17 +149,8 @@ def compare(result: dict[str, Any], baseline: dict[str, Any], seed: int) -> dict
             "auc_delta": delta.pop("per_seed"),
         },
         "aggregate": {"gain": gain, "auc_delta": delta},
-        "probability_of_improvement": improvement,
+        "probability_of_improvement": comparison["probability_of_improvement"],
     }
-
-
-_IMPROVEMENT_METRICS = (
-    "episodes_to_threshold",
-    "steps_to_threshold",
-    "auc",
-    "early_return",
-    "final_return",
-)
 
 
 def run_trial(

@@ -26,6 +26,7 @@ from aesweep.jsonio import json_safe, write_text_atomic
 from aesweep.metrics import (
     BOUND_NOTES,
     aggregate,
+    compare_results,
     early_return,
     format_gain,
     format_number,
@@ -399,6 +400,8 @@ def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
     confirmation = load_confirmation(exp_dir)
     if confirmation is not None:
         text += "\n" + _confirmed_markdown(confirmation)
+        for title, name in _race_plots(exp_dir, confirmation, spec, out_dir):
+            text += f"\n## {title}\n\n![{title}]({name})\n"
     # One line per trial: small enough to commit, still readable with grep.
     data = json_safe(_trial_data(summary, full, baselines))
     lines = [json.dumps({k: v for k, v in data.items() if k != "trials"})]
@@ -408,44 +411,129 @@ def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
 
 
 def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
-    """Searched and confirmed estimates side by side: how much the search's figure shrank."""
-    from aesweep.confirm import objective_text
+    """The race: each candidate's decision, Δ with the sequence's bounds, seeds, cost."""
+    from aesweep.confirm import bounds_text, is_race, verdict_text
 
-    metric = confirmation["objective"]["metric"]
-    episodes = confirmation["episodes"]
+    if not is_race(confirmation):
+        return (
+            "## Confirmed on fresh seeds\n\nA confirmation from before the race (a fixed "
+            "seed count): see `confirm.json`.\n"
+        )
+    s = confirmation["settings"]
+    metric = s["metric"]
+    state = "finished" if confirmation["finished"] else "still racing"
+    cost = confirmation["cost"]
+    fixed = cost["fixed_design_core_hours"]
     lines = [
-        "## Confirmed on fresh seeds",
+        "## The race on fresh seeds",
         "",
-        f"The top {len(confirmation['candidates'])} configs re-run on "
-        f"{confirmation['seeds']} seeds no trial of the search used (trial seed "
-        f"{confirmation['seed']}) x {episodes} episodes, each against a baseline on those "
-        "same seeds. The best of many noisy trials is biased upward: quote these figures.",
+        f"The top configs of each scenario raced against that scenario's baseline on seeds "
+        f"no searched trial used: rounds of {s['round_seeds']} seeds up to {s['max_seeds']}, "
+        f"{s['episodes']} episodes ({state}: {confirmation['rounds_done']} of "
+        f"{confirmation['rounds_planned']} rounds). Δ = {metric} of the candidate − the "
+        f"baseline's on the same seed (> 0 better), with its anytime-valid "
+        f"{1 - s['alpha']:.0%} confidence sequence: α {s['alpha']:g} over all "
+        f"{len(confirmation['candidates'])} candidates ({confirmation['alpha_each']:.3g} "
+        f"each); equivalent means no effect larger than ±{s['delta']:g} "
+        "(docs/race.md in the aesweep repository says what a decision means). The best of many "
+        "noisy trials is biased upward: quote the decisions and their sequences, not the "
+        "search's figures. Gain, AUC Δ [bootstrap CI] and P(improvement) over all of a "
+        "candidate's seeds are descriptive: fixed-n figures, not valid after the race's "
+        "stopping, and the mean Δ at a deciding look leans the way it was decided.",
         "",
-        f"| confirmed rank | searched rank | config | {metric} searched | {metric} confirmed "
-        "| episodes to threshold | gain | AUC Δ | P(improvement) |",
-        "|---:|---:|---|---|---|---|---|---|---:|",
+        f"| rank | σ_env | config | decision | {metric} Δ [sequence] | seeds | {metric} "
+        "searched | gain | AUC Δ IQM [95% CI] | P(improvement) |",
+        "|---:|---:|---|---|---|---:|---|---|---|---:|",
     ]
     for row in confirmation["candidates"]:
-        confirmed = row.get("confirmed")
-        searched = objective_text(row, metric, "searched")
-        label = _label(row)
-        if confirmed is None:
-            lines.append(f"| - | {row['rank_searched']} | {label} | {searched} | not finished |")
-            continue
-        aggregate = confirmed["aggregate"]
-        gain = confirmed.get("gain") or {}
-        gain_aggregate = gain.get("aggregate") or {}
-        improvement = (gain.get("probability_of_improvement") or {}).get("episodes_to_threshold")
+        comparison = row.get("comparison") or {}
+        improvement = (comparison.get("probability_of_improvement") or {}).get(
+            "episodes_to_threshold"
+        )
+        searched = row["searched"]["metrics"].get(metric)
         lines.append(
-            f"| {row['rank_confirmed']} | {row['rank_searched']} | {label} | {searched} | "
-            f"{objective_text(row, metric, 'confirmed')} | "
-            f"{format_stat(aggregate.get('episodes_to_threshold'), 1, episodes)} | "
-            f"{format_gain(gain_aggregate.get('gain'))} | "
-            f"{format_stat(gain_aggregate.get('auc_delta'), 1)} | "
+            f"| {row['rank_confirmed']} | {row['obs_noise_std']:g} | {_label(row)} | "
+            f"{verdict_text(row, s['delta'])} | {bounds_text(row['decision'])} | "
+            f"{row['seeds']} | {format_number(searched, 1)} | "
+            f"{format_gain(comparison.get('gain'))} | "
+            f"{format_stat(comparison.get('auc_delta'), 1)} | "
             f"{'-' if improvement is None else f'{improvement:.2f}'} |"
         )
-    lines.append("")
+    lines += [
+        "",
+        f"Seeds run: {cost['seeds']}, against {cost['fixed_design_seeds']} for a fixed "
+        f"design of every arm on {s['max_seeds']} seeds; core-hours {cost['core_hours']:.2f}"
+        + (f" against about {fixed:.2f}." if fixed is not None else "."),
+        "",
+    ]
+    if confirmation["finished"] and not confirmation["best_decided"]:
+        lines += ["No candidate was decided better than the baseline.", ""]
     return "\n".join(lines)
+
+
+def _race_plots(
+    exp_dir: AnyPath, confirmation: dict[str, Any], spec: Any, out_dir: Path
+) -> list[tuple[str, str]]:
+    """The race plot (each candidate's sequence against seeds, 0 and ±δ marked) and the
+    learning curves of every raced arm over all its rounds."""
+    from aesweep.confirm import is_race, load_plan, load_rounds, pooled
+
+    plan = load_plan(exp_dir)
+    if not is_race(confirmation) or plan is None:
+        return []
+    s = confirmation["settings"]
+    plots = []
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for row in confirmation["candidates"]:
+        sequence = row["sequence"]
+        if not sequence:
+            continue
+        seeds = [look["seeds"] for look in sequence]
+        means = [look["mean"] for look in sequence]
+        (line,) = ax.plot(seeds, means, marker="o", label=f"{_label(row)}: {row['verdict']}")
+        finite = [
+            (n, look["lower"], look["upper"])
+            for n, look in zip(seeds, sequence, strict=True)
+            if np.isfinite(look["lower"] or -np.inf) and np.isfinite(look["upper"] or np.inf)
+        ]
+        if finite:
+            n, low, high = zip(*finite, strict=True)
+            ax.fill_between(n, low, high, alpha=0.15, color=line.get_color(), step=None)
+    ax.axhline(0, color="black", linewidth=0.8)
+    for edge in (-s["delta"], s["delta"]):
+        ax.axhline(edge, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_xlim(0, s["max_seeds"] + 1)
+    ax.set_xlabel("seeds (paired with the baseline)")
+    ax.set_ylabel(f"{s['metric']} Δ (candidate − baseline)")
+    ax.set_title(
+        f"the race: mean Δ and its {1 - s['alpha']:.0%} sequence (bands: where bounded); "
+        f"dotted: ±δ = {s['delta']:g}",
+        fontsize=9,
+    )
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    _save(fig, out_dir / "race.png")
+    plots.append(("the race: each candidate's sequence against seeds", "race.png"))
+
+    rounds = load_rounds(exp_dir, plan)
+    for scenario, ref in sorted(plan["baselines"].items()):
+        rows = [r for r in confirmation["candidates"] if str(r["scenario"]) == scenario]
+        arms: list[Arm] = []
+        for row in rows:
+            runs = [r["runs"][row["run"]] for r in rounds if row["run"] in r["runs"]]
+            if runs:
+                arms.append((f"{_label(row)} ({row['seeds']} seeds)", pooled(runs)))
+        base_runs = [r["runs"][ref["run"]] for r in rounds if ref["run"] in r["runs"]]
+        if base_runs:
+            base = pooled(base_runs)
+            arms.append(("baseline", base))
+        if not arms:
+            continue
+        name = f"race_returns_scenario{scenario}.png"
+        sigma = ref["obs_noise_std"]
+        _curve_plot(arms, "returns", sigma, spec, out_dir / name)
+        plots.append((f"σ_env = {sigma:g}: the race's learning curves, all rounds", name))
+    return plots
 
 
 def _importances(study: Any, sign: float) -> dict[str, float]:
@@ -550,8 +638,9 @@ def _paired(
     full: dict[str, dict[str, Any]],
     baselines: dict[int, dict[str, Any] | None],
 ) -> dict[str, dict[str, Any]]:
-    """Per trial: its gain and auc_delta from the full results, as the summary computes
-    them from the last report (so the two agree); the summary's where no full result."""
+    """Per trial: its gain and auc_delta from the full results, the comparison the
+    summary makes from the last report (so the two agree); the summary's where no full
+    result."""
     out = {}
     for t in ranked:
         result, baseline = full.get(t["trial_id"]), baselines.get(t["scenario"])
@@ -559,13 +648,8 @@ def _paired(
             if t.get("gain"):
                 out[t["trial_id"]] = t["gain"]
             continue
-        episodes = result["config"]["budget"]["episodes"]
-        last = {
-            "per_seed_episodes_to_threshold": result["per_seed"]["episodes_to_threshold"],
-            "per_seed_auc": result["per_seed"]["auc"],
-            "episodes": episodes,
-        }
-        out[t["trial_id"]] = results.trial_gain(last, baseline, episodes, spec.trial.seed)
+        comparison = compare_results(result, baseline, spec.trial.seed)
+        out[t["trial_id"]] = results.gain_summary(comparison)
     return out
 
 

@@ -20,14 +20,13 @@ from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import (
     DIRECTIONS,
     METRIC_NAMES,
-    auc_delta,
+    ArmSeeds,
+    Comparison,
     censoring,
+    compare_arms,
     format_gain,
     format_number,
-    paired_gain,
-    probability_of_improvement,
 )
-from aesweep.seeding import stream
 from aesweep.space import SweepSpec, sweep_spec_from_dict
 from aesweep.store import AnyPath, location
 from aesweep.yamlio import load_yaml_mapping
@@ -55,9 +54,9 @@ def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> s
     """What a baseline depends on: scenario, DQN, budget, metrics, seeds, and the code.
 
     ``code`` (default :func:`aesweep.fingerprint.baseline_fingerprint`): the source of
-    every module the baseline's result depends on, and the torch, numpy, scipy, gymnasium
-    and Box2D versions (and EnvPool's for that backend), so a changed DQN never reuses a
-    stale baseline.
+    every module the baseline's result depends on, the torch, numpy, scipy, gymnasium
+    and Box2D versions (and EnvPool's for that backend) and the CPU capability torch's
+    kernels run with, so a changed DQN or instruction set never reuses a stale baseline.
     """
     from aesweep.fingerprint import baseline_fingerprint
 
@@ -220,10 +219,9 @@ def _error_reason(trial_dir: AnyPath) -> str | None:
 def summarize(exp_dir: AnyPath) -> dict[str, Any]:
     """Every trial with its config, status, final metrics and gain; the best; baselines.
 
-    A trial's ``gain`` is :func:`aesweep.metrics.paired_gain` of its last report against
-    the baseline, with ``probability_of_improvement`` (episodes to threshold) and
-    ``auc_delta`` (None when the report has no per-seed auc). ``ranking`` states the
-    order of :func:`ranked_trials`; ``planned_trials`` the sweep's size.
+    A trial's ``gain`` is :func:`trial_gain`: its last report against the baseline.
+    ``ranking`` states the order of :func:`ranked_trials`; ``planned_trials`` the
+    sweep's size.
     """
     spec = load_experiment_spec(exp_dir)
     cache = BaselineCache(exp_dir.parent / "baselines")
@@ -312,31 +310,34 @@ def _censoring(trial_config: dict[str, Any]) -> dict[str, int] | None:
 def trial_gain(
     last: dict[str, Any], baseline: dict[str, Any], budget_episodes: int, seed: int
 ) -> dict[str, Any]:
-    """A trial's last report paired with the baseline: gain, P(improvement), auc_delta."""
-    boot = stream(seed, "bootstrap")
-    aug_e2t = last["per_seed_episodes_to_threshold"]
-    base = baseline["per_seed"]
-    # A trial stopped early (ASHA) ran fewer than N episodes on every seed.
-    complete = [bool(last.get("finished_budget"))] * len(aug_e2t)
-    gain = paired_gain(
-        base["episodes_to_threshold"],
-        aug_e2t,
+    """A trial's last report paired with the baseline (:func:`aesweep.metrics.compare_arms`),
+    as :func:`gain_summary` gives it.
+
+    Each seed is complete when it ran all N episodes (``per_seed_episodes``; an older
+    report without it: every seed iff ``finished_budget``). A running report's auc, early
+    and final return cover its first episodes: the baseline's are taken over as many.
+    """
+    done = int(last.get("episodes") or budget_episodes)
+    comparison = compare_arms(
+        ArmSeeds.from_result(baseline, episodes=done),
+        ArmSeeds.from_report(last, budget_episodes),
         budget_episodes,
-        boot,
-        [len(r) >= budget_episodes for r in base["returns"]],
-        complete,
+        seed,
     )
-    gain["probability_of_improvement"] = probability_of_improvement(
-        aug_e2t, base["episodes_to_threshold"], lower_is_better=True
-    )
-    aug_auc = last.get("per_seed_auc")
-    gain["auc_delta"] = None
-    if aug_auc is not None:
-        # A running report's auc covers its first episodes: compare like with like.
-        done = int(last.get("episodes") or budget_episodes)
-        base_auc = [float(np.mean(r[:done])) for r in base["returns"]]
-        gain["auc_delta"] = auc_delta(base_auc, aug_auc, boot)
-    return gain
+    return gain_summary(comparison)
+
+
+def gain_summary(comparison: Comparison) -> dict[str, Any]:
+    """A trial's ``gain`` in the summary and report.md: the gain's dict (ratios, bounds,
+    geometric mean, CI), with ``probability_of_improvement`` (episodes to threshold),
+    ``auc_delta`` (None without per-seed auc) and per-seed ``complete`` of each arm."""
+    data = comparison.to_dict()
+    return {
+        **data["gain"],
+        "probability_of_improvement": data["probability_of_improvement"]["episodes_to_threshold"],
+        "auc_delta": data["auc_delta"],
+        "complete": data["complete"],
+    }
 
 
 def _flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -10,7 +10,7 @@ A ``space.yaml`` is a trial config with these extra top-level keys::
       # or {type: grid, values: [2, 4, 12]}: every value is run (all params must be grid)
     search: {sampler: tpe, num_samples: 20, max_concurrent: 2, seed: 0}
     objective: {metric: auc}        # default; mode follows the metric; or a list (nsga2)
-    confirm: {top: 3, seeds: 8, episodes: 1000}   # re-run the top on fresh seeds
+    confirm: {top: 3, round_seeds: 16, max_seeds: 64}   # race the top on fresh seeds
     scheduler: {type: asha, metric: auc, grace_period: 100,
                 max_t: 1000, reduction_factor: 2}
     resources: {cpus_per_trial: 1}
@@ -45,6 +45,7 @@ from aesweep.config import (
     check_memory,
     field_type,
     greater_than,
+    in_open,
     set_dotted,
 )
 from aesweep.metrics import DIRECTIONS
@@ -138,13 +139,84 @@ class SchedulerConfig:
     reduction_factor: float = field(default=2.0, metadata=_rules(greater_than(1.0)))
 
 
+# Metrics a race can decide on: per-seed figures of both arms (Δ = candidate − baseline).
+RACE_METRICS = (
+    "auc",
+    "early_return",
+    "final_return",
+    "eval_return",
+    "episodes_to_threshold",
+    "steps_to_threshold",
+)
+MAX_RACE_SEEDS = 1024  # seeds per candidate over a whole race (the study uses 64)
+MAX_RACE_LOOKS = 64  # rounds a race may plan: each look's bounds cost a search
+
+
 @dataclass(frozen=True)
 class ConfirmConfig:
-    """Re-run the top configs on fresh seeds after the search (``aesweep confirm``)."""
+    """Race the top configs of each scenario against its baseline on fresh seeds
+    (``aesweep confirm``): rounds of ``round_seeds`` seeds up to ``max_seeds``, each
+    candidate decided by an anytime-valid 1 − α sequence (α over all candidates) with
+    equivalence margin ``delta``. ``seeds``: a fixed design, one round of that many."""
 
     top: int = field(default=3, metadata=_size(100))
-    seeds: int = field(default=8, metadata=_size(MAX_SEEDS))
+    round_seeds: int = field(default=16, metadata=_size(MAX_SEEDS, low=2))
+    max_seeds: int = field(default=64, metadata=_size(MAX_RACE_SEEDS, low=2))
+    alpha: float = field(default=0.05, metadata=_rules(in_open(0.0, 0.5)))
+    delta: float | None = field(default=None, metadata=_rules(greater_than(0.0)))
+    metric: str = "auc"
     episodes: int | None = field(default=None, metadata=_size(MAX_EPISODES))  # None: budget
+    seeds: int | None = field(default=None, metadata=_size(MAX_SEEDS, low=2))
+
+
+def build_confirm(data: Any, trial: TrialConfig, path: str = "confirm") -> ConfirmConfig:
+    """A spec's ``confirm`` (or flags over it), validated: whole rounds, a race metric, a
+    margin in that metric's units, an episode budget with a moving average."""
+    confirm = build(ConfirmConfig, data, path)
+    if confirm.metric not in RACE_METRICS:
+        close = difflib.get_close_matches(confirm.metric, RACE_METRICS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ConfigError(
+            f"{path}.metric",
+            f"unknown race metric {confirm.metric!r}{hint}; allowed: {', '.join(RACE_METRICS)}",
+        )
+    if confirm.delta is None and confirm.metric in ("episodes_to_threshold", "steps_to_threshold"):
+        raise ConfigError(
+            f"{path}.delta",
+            f"is required with metric {confirm.metric} (the equivalence margin, in its units; "
+            "the default 20 is in return points)",
+        )
+    given = data if isinstance(data, dict) else {}
+    if confirm.seeds is not None and ("round_seeds" in given or "max_seeds" in given):
+        raise ConfigError(
+            f"{path}.seeds",
+            "is a fixed design (one round of that many seeds): give it, or round_seeds and "
+            "max_seeds, not both",
+        )
+    if confirm.seeds is None and (
+        confirm.max_seeds < confirm.round_seeds or confirm.max_seeds % confirm.round_seeds
+    ):
+        raise ConfigError(
+            f"{path}.max_seeds",
+            f"must be a multiple of round_seeds ({confirm.round_seeds}), got {confirm.max_seeds}",
+        )
+    if confirm.seeds is None and confirm.max_seeds // confirm.round_seeds > MAX_RACE_LOOKS:
+        raise ConfigError(
+            f"{path}.max_seeds",
+            f"must be at most {MAX_RACE_LOOKS} rounds of round_seeds ({confirm.round_seeds}), "
+            f"got {confirm.max_seeds // confirm.round_seeds} rounds",
+        )
+    if confirm.metric == "eval_return" and trial.metrics.eval_episodes == 0:
+        raise ConfigError(
+            f"{path}.metric",
+            "eval_return needs evaluation episodes; metrics.eval_episodes is 0",
+        )
+    if confirm.episodes is not None and confirm.episodes < trial.metrics.window:
+        raise ConfigError(
+            f"{path}.episodes",
+            f"must be >= metrics.window ({trial.metrics.window}), got {confirm.episodes}",
+        )
+    return confirm
 
 
 @dataclass(frozen=True)
@@ -513,12 +585,7 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
 
     confirm = None
     if data.get("confirm") is not None:
-        confirm = build(ConfirmConfig, data["confirm"], "confirm")
-        if confirm.episodes is not None and confirm.episodes < trial.metrics.window:
-            raise ConfigError(
-                "confirm.episodes",
-                f"must be >= metrics.window ({trial.metrics.window}), got {confirm.episodes}",
-            )
+        confirm = build_confirm(data["confirm"], trial)
 
     counts = {}
     for key, default, low, high in (

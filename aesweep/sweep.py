@@ -30,7 +30,7 @@ from ray.tune.search import ConcurrencyLimiter, Searcher
 from ray.tune.search.optuna import OptunaSearch
 
 from aesweep import auth, confirm
-from aesweep.config import TrialConfig
+from aesweep.fingerprint import code_fingerprint, cpu_capability
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
     BASELINE_PARAM,
@@ -371,6 +371,7 @@ def _make_tuner_parts(
             checkpoint_every=spec.checkpoint_every,
             baseline_cache=str(cache.folder) if spec.baseline else None,
             baseline_key=key if spec.baseline else None,
+            cpu_capability=cpu_capability(),
         ),
         {"cpu": spec.resources.cpus_per_trial},
     )
@@ -422,6 +423,37 @@ def _make_tuner_parts(
 # Running
 
 
+def fit(
+    folder: AnyPath, trainable: Any, new_tuner: Callable[[], tune.Tuner], what: str, say: Printer
+) -> tune.ResultGrid:
+    """Run a Tune experiment to its end: restored from ``folder`` when Tune saved its state
+    there (a resume), else new; carried on from the saved state after Ray killed a worker.
+
+    The one path for the search's scenarios and the race's rounds alike.
+    """
+    for restores in range(MAX_RESTORES + 1):
+        if (folder / "tuner.pkl").exists():
+            tuner = tune.Tuner.restore(
+                str(folder), trainable, resume_unfinished=True, resume_errored=True
+            )
+        else:
+            tuner = new_tuner()
+        try:
+            return tuner.fit()
+        except RuntimeError as error:
+            cause = error.__cause__
+            # Tune 2.60 handles a dead trial actor, but a worker that Ray itself killed
+            # (its memory monitor: OutOfMemoryError) stops the whole Tuner instead.
+            # The experiment state on disk is good, so carry on from it, as `resume` does.
+            if not isinstance(cause, ray.exceptions.RayError) or restores == MAX_RESTORES:
+                raise
+            say(
+                f"{what}: Ray killed a trial's worker ({type(cause).__name__}); "
+                f"continuing from the saved state (restore {restores + 1} of {MAX_RESTORES})"
+            )
+    raise AssertionError("unreachable")
+
+
 def _run_scenario(
     spec: SweepSpec, index: int, exp_dir: AnyPath, cache: BaselineCache, say: Printer
 ) -> None:
@@ -450,27 +482,13 @@ def _run_scenario(
     trainable, tune_config, run_config = _make_tuner_parts(
         spec, index, exp_dir, baseline, cache, key
     )
-    for restores in range(MAX_RESTORES + 1):
-        if (scenario_dir / "tuner.pkl").exists():
-            tuner = tune.Tuner.restore(
-                str(scenario_dir), trainable, resume_unfinished=True, resume_errored=True
-            )
-        else:
-            tuner = tune.Tuner(trainable, tune_config=tune_config, run_config=run_config)
-        try:
-            tuner.fit()
-            break
-        except RuntimeError as error:
-            cause = error.__cause__
-            # Tune 2.60 handles a dead trial actor, but a worker that Ray itself killed
-            # (its memory monitor: OutOfMemoryError) stops the whole Tuner instead.
-            # The experiment state on disk is good, so carry on from it, as `resume` does.
-            if not isinstance(cause, ray.exceptions.RayError) or restores == MAX_RESTORES:
-                raise
-            say(
-                f"scenario {index}: Ray killed a trial's worker ({type(cause).__name__}); "
-                f"continuing from the saved state (restore {restores + 1} of {MAX_RESTORES})"
-            )
+    fit(
+        scenario_dir,
+        trainable,
+        lambda: tune.Tuner(trainable, tune_config=tune_config, run_config=run_config),
+        f"scenario {index}",
+        say,
+    )
     if scenario_finished(spec, exp_dir, index):
         close_orphans(exp_dir, spec, index)
     push_journal(exp_dir)
@@ -531,8 +549,8 @@ def run_experiment(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
     note = censored_objective_note(spec, summary)
     if note:
         say(note)
-    settings = spec.confirm
-    if settings is not None and confirm.load_confirmation(exp_dir) is None:
+    done = confirm.load_confirmation(exp_dir)
+    if spec.confirm is not None and not (done and done.get("finished")):
         summary = run_confirm(exp_dir, say)
     return summary
 
@@ -560,21 +578,30 @@ def censored_objective_note(spec: SweepSpec, summary: dict[str, Any]) -> str | N
 
 
 def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
-    """summary.json and best.yaml: the best *confirmed* config once there is one."""
+    """summary.json and best.yaml: a candidate the race decided better once there is one;
+    else the race's best point estimate, marked undecided; else the search's best."""
     spec = load_experiment_spec(exp_dir)
     summary = summarize(exp_dir)
     confirmation = confirm.load_confirmation(exp_dir)
     summary["confirmed"] = confirmation
     write_json_atomic(exp_dir / SUMMARY_FILE, summary)
-    best_confirmed = confirmation["best"] if confirmation else None
-    if confirmation and best_confirmed is not None:
+    raced = confirmation is not None and confirm.is_race(confirmation)
+    best = confirmation.get("best") if confirmation and raced else None
+    if confirmation and best is not None:
+        write_yaml_atomic(
+            exp_dir / BEST_FILE, best["trial_config"], header=best_header(spec, confirmation)
+        )
+    elif confirmation is not None and not raced:
+        pass  # a confirmation from before the race chose best.yaml: keep its choice
+    elif confirmation and confirmation["finished"] and summary["best"] is not None:
+        counts = confirmation["verdict_counts"]
         write_yaml_atomic(
             exp_dir / BEST_FILE,
-            best_confirmed["trial_config"],
+            summary["best"]["trial_config"],
             header=(
-                f"# best confirmed config of sweep {spec.name!r}: trial "
-                f"{best_confirmed['trial_id']}, first on {confirmation['seeds']} fresh seeds "
-                f"(searched rank {best_confirmed['rank_searched']})\n"
+                f"# not confirmed: the race decided no candidate better than the baseline "
+                f"({counts['worse']} worse, {counts['failed']} failed); this is the search's "
+                f"best trial of sweep {spec.name!r}, {summary['best']['trial_id']}\n"
             ),
         )
     elif summary["best"] is not None:
@@ -586,91 +613,199 @@ def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
     return summary
 
 
-def run_confirm(
-    exp_dir: AnyPath,
-    say: Printer,
-    top: int | None = None,
-    seeds: int | None = None,
-    episodes: int | None = None,
-) -> dict[str, Any]:
-    """Re-run the top configs on fresh seeds, each paired with a baseline on those seeds.
+def best_header(spec: SweepSpec, confirmation: dict[str, Any]) -> str:
+    """best.yaml's first lines: what the race said of this config."""
+    best, s = confirmation["best"], confirmation["settings"]
+    figure = (
+        f"{s['metric']} Δ {confirm.bounds_text(best['decision'])} on {best['seeds']} fresh seeds "
+        f"(α {s['alpha']:g} over {len(confirmation['candidates'])} candidates)"
+    )
+    if confirmation["best_decided"]:
+        return (
+            f"# decided better than the baseline in the race of sweep {spec.name!r}: trial "
+            f"{best['trial_id']} (searched rank {best['rank_searched']}), {figure}\n"
+        )
+    state = "so far" if not confirmation["finished"] else "in the race"
+    return (
+        f"# undecided: no candidate decided better than the baseline {state} (sweep "
+        f"{spec.name!r}); this is the best point estimate, trial {best['trial_id']}, {figure}\n"
+    )
 
-    One Tune experiment in ``DIR/NAME/confirm``: every run (candidates and baselines not
-    in the cache) is a Tune trial, so Tune counts its CPUs and checkpoints it, and a
-    confirmation interrupted and started again continues where it stopped. Settings not
-    given come from the plan already made, else the spec's ``confirm``, else defaults.
+
+def run_confirm(
+    exp_dir: AnyPath, say: Printer, overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Race the top configs of each scenario against its baseline on fresh seeds.
+
+    Round by round: every live candidate and its scenario's baseline run on the round's
+    seeds as Ray Tune trials side by side (one Tune experiment per round, through
+    :func:`fit`, so a round interrupted or hit by a worker's death continues where it
+    stopped); then the round's small outputs are kept and every candidate decided
+    (:func:`aesweep.confirm.race_state`). Settings not given come from the plan already
+    made, else the spec's ``confirm``, else defaults. The race runs under one code
+    fingerprint: a continue under other code (or another CPU capability) is refused.
     """
     spec = load_experiment_spec(exp_dir)
     folder = exp_dir / confirm.CONFIRM_DIR
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     plan = confirm.load_plan(exp_dir)
-    asked = {"top": top, "seeds": seeds, "episodes": episodes}
+    code = code_fingerprint(spec.trial.scenario.backend)
     if plan is None:
-        settings = confirm.settings(spec, **asked)
-        plan = confirm.make_plan(spec, summarize(exp_dir), **settings)
-        folder.mkdir(parents=True, exist_ok=True)
+        race = confirm.settings(spec, overrides)
+        plan = confirm.make_plan(spec, summarize(exp_dir), race, code)
         write_json_atomic(folder / confirm.PLAN_FILE, plan)
-    else:
-        differ = [f"{k} {v}" for k, v in asked.items() if v is not None and v != plan["asked"][k]]
-        if differ:
-            raise SweepError(
-                f"{folder} already holds a confirmation ({confirm.describe(plan)}), not "
-                f"{', '.join(differ)}: `aesweep confirm {exp_dir}` continues it; delete "
-                "that folder to start another"
-            )
+    confirm.check_continue(exp_dir, spec, plan, overrides, code)
     cache = BaselineCache(exp_dir.parent / "baselines")
-    for ref in plan["baselines"].values():  # today's code: the key holds its fingerprint
-        ref["key"] = baseline_key(TrialConfig.from_dict(plan["runs"][ref["run"]]))
-    cached = {
-        b["run"]: hit
-        for b in plan["baselines"].values()
-        if (hit := cache.get(b["key"])) is not None
-    }
-    names = [n for n in plan["runs"] if n not in cached]
-    say(
-        f"confirm: {confirm.describe(plan)}; "
-        f"{len(plan['baselines'])} paired baseline(s), {len(cached)} cached"
+    rounds = confirm.load_rounds(exp_dir, plan)
+    say(f"confirm: {confirm.describe(plan)}; {len(rounds)} of {len(plan['rounds'])} rounds done")
+    state = confirm.race_state(spec, plan, rounds)
+    write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)  # `status` shows the race at once
+    while not state["finished"]:
+        index = len(rounds)
+        record = _run_round(spec, exp_dir, plan, index, state["live"], cache, say)
+        write_json_atomic(confirm.round_file(exp_dir, index), record)
+        rounds.append(record)
+        state = confirm.race_state(spec, plan, rounds)
+        write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)
+        say(_round_line(state))
+    return write_outputs(exp_dir)
+
+
+def _round_line(state: dict[str, Any]) -> str:
+    parts = [
+        f"{row['trial_id']} {confirm.verdict_text(row, state['settings']['delta'])} "
+        f"{confirm.bounds_text(row['decision'])}"
+        for row in state["candidates"]
+    ]
+    return f"confirm: round {state['rounds_done']} of {state['rounds_planned']} done: " + "; ".join(
+        parts
     )
-    threads = max(1, int(spec.resources.cpus_per_trial))
-    if names:
-        trainable = tune.with_resources(
-            tune.with_parameters(
-                confirm_trial,
-                runs=plan["runs"],
-                report_every=spec.report_every,
-                threads=threads,
-                checkpoint_every=spec.checkpoint_every,
-            ),
-            {"cpu": spec.resources.cpus_per_trial},
-        )
-        if (folder / "tuner.pkl").exists():
-            tuner = tune.Tuner.restore(
-                str(folder), trainable, resume_unfinished=True, resume_errored=True
-            )
-        else:
-            tuner = tune.Tuner(
-                trainable,
-                param_space={"run": tune.grid_search(names)},
-                tune_config=tune.TuneConfig(max_concurrent_trials=spec.search.max_concurrent),
-                run_config=tune.RunConfig(
-                    name=folder.name,
-                    storage_path=str(exp_dir),
-                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
-                    failure_config=tune.FailureConfig(max_failures=spec.max_failures),
-                    verbose=1,
-                ),
-            )
-        tuner.fit()
-    results = {**confirm.run_results(exp_dir), **cached}
-    missing = [n for n in plan["runs"] if n not in results]
+
+
+def _run_round(
+    spec: SweepSpec,
+    exp_dir: AnyPath,
+    plan: dict[str, Any],
+    index: int,
+    live: list[str],
+    cache: BaselineCache,
+    say: Printer,
+) -> dict[str, Any]:
+    """Round ``index`` for the ``live`` candidates: each, and their baselines (from the
+    cache when there); the round's record of small outputs, or SweepInterrupted.
+
+    Which runs the round's Tune experiment holds is fixed when the round starts
+    (``rounds/round-<r>.runs.json``), so a continue restores the same experiment; a
+    cached baseline gone from the cache since then runs in an experiment of its own.
+    """
+    seed = plan["rounds"][index]["seed"]
+    lineup_file = exp_dir / confirm.CONFIRM_DIR / confirm.ROUNDS_DIR / f"round-{index}.runs.json"
+    if lineup_file.exists():
+        lineup = json.loads(lineup_file.read_text())
+    else:
+        names = confirm.round_runs(plan, live)
+        baselines = {ref["run"] for ref in plan["baselines"].values()}
+        keys = {n: confirm.round_baseline_key(plan, n, index) for n in names if n in baselines}
+        lineup = {
+            "runs": names,
+            "keys": keys,
+            "cached": [n for n, key in keys.items() if cache.get(key) is not None],
+        }
+        write_json_atomic(lineup_file, lineup)
+    names, keys = lineup["runs"], lineup["keys"]
+    cached = {n: hit for n in lineup["cached"] if (hit := cache.get(keys[n])) is not None}
+    to_run = [n for n in names if n not in lineup["cached"]]
+    uncached = [n for n in lineup["cached"] if n not in cached]  # the cache lost them
+    say(
+        f"confirm: round {index + 1} of {len(plan['rounds'])} (trial seed {seed}): "
+        f"{len(names) - len(keys)} candidate(s), {len(keys)} baseline(s), {len(cached)} cached"
+    )
+    configs = {n: confirm.run_config(plan, n, index).to_dict() for n in names}
+    folder = exp_dir / confirm.CONFIRM_DIR
+    results: dict[str, dict[str, Any]] = {}
+    failed: dict[str, str] = {}
+    for group, name in ((to_run, f"round-{index}"), (uncached, f"round-{index}-uncached")):
+        if group:
+            done, lost = _fit_runs(spec, folder / name, group, configs, plan["code"], say)
+            results |= done
+            failed |= lost
+    missing = [n for n in names if n not in results and n not in failed and n not in cached]
     if missing:
         raise SweepInterrupted(
-            f"confirmation stopped before {', '.join(missing)} finished: "
+            f"race round {index + 1} stopped before {', '.join(missing)} finished: "
             f"`aesweep confirm {exp_dir}` continues it"
         )
-    for ref in plan["baselines"].values():
-        if ref["run"] not in cached:
-            cache.put(ref["key"], results[ref["run"]])
-    write_json_atomic(
-        exp_dir / confirm.CONFIRM_FILE, confirm.summarize_confirmation(spec, plan, results)
+    record: dict[str, Any] = {
+        "round": index,
+        "seed": seed,
+        "cpus_per_trial": spec.resources.cpus_per_trial,
+        "runs": {},
+        "failed": failed,
+    }
+    for name in names:
+        if name in cached:
+            record["runs"][name] = {**confirm.small_result(cached[name]), "cached": True}
+            continue
+        if name not in results:
+            continue
+        result = results[name]
+        change = confirm.code_change(
+            plan["code"], result.get("code"), f"round {index + 1}'s {name}"
+        )
+        if change:
+            raise SweepError(f"{change}; its result is not pooled with the race's")
+        record["runs"][name] = confirm.small_result(result)
+        if name in keys:  # the key for the code that computed it (checked just above)
+            cache.put(keys[name], result)
+    return record
+
+
+def _fit_runs(
+    spec: SweepSpec,
+    folder: AnyPath,
+    names: list[str],
+    configs: dict[str, dict[str, Any]],
+    code: dict[str, Any],
+    say: Printer,
+) -> tuple[dict[str, dict[str, Any]], dict[str, str]]:
+    """Run ``names`` side by side as one Tune experiment in ``folder`` (through
+    :func:`fit`); their full results, and the reasons of those that failed for good."""
+    os.environ.setdefault("TUNE_GLOBAL_CHECKPOINT_S", "1")  # as the search: a crash loses little
+    threads = max(1, int(spec.resources.cpus_per_trial))
+    trainable = tune.with_resources(
+        tune.with_parameters(
+            confirm_trial,
+            runs=configs,
+            report_every=spec.report_every,
+            threads=threads,
+            checkpoint_every=spec.checkpoint_every,
+            code=code,
+        ),
+        {"cpu": spec.resources.cpus_per_trial},
     )
-    return write_outputs(exp_dir)
+
+    def new_tuner() -> tune.Tuner:
+        return tune.Tuner(
+            trainable,
+            param_space={"run": tune.grid_search(names)},
+            tune_config=tune.TuneConfig(max_concurrent_trials=spec.search.max_concurrent),
+            run_config=tune.RunConfig(
+                name=folder.name,
+                storage_path=str(folder.parent),
+                checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
+                failure_config=tune.FailureConfig(max_failures=spec.max_failures),
+                verbose=1,
+            ),
+        )
+
+    grid = fit(folder, trainable, new_tuner, f"confirm {folder.name}", say)
+    results, failed = confirm.round_results(folder)
+    for i in range(len(grid)):
+        result = grid[i]
+        name = str((result.config or {}).get("run"))
+        if result.error is not None and name not in results and name not in failed:
+            say(
+                f"confirm: {name} stopped with {type(result.error).__name__}: "
+                f"{(str(result.error).splitlines() or [''])[0][:300]}"
+            )
+    return results, failed

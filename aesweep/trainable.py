@@ -18,11 +18,20 @@ import torch
 from ray import tune
 
 from aesweep.config import TrialConfig
+from aesweep.confirm import FAILED_FILE
 from aesweep.dqn import DivergenceError, Progress
-from aesweep.fingerprint import result_key
+from aesweep.fingerprint import code_fingerprint, result_key
+from aesweep.fingerprint import cpu_capability as current_capability
 from aesweep.jsonio import json_safe
-from aesweep.metrics import censoring, iqm, moving_average, seed_metrics
-from aesweep.pipeline import compare, run_arm
+from aesweep.metrics import (
+    ArmSeeds,
+    censoring,
+    compare_results,
+    iqm,
+    moving_average,
+    seed_metrics,
+)
+from aesweep.pipeline import run_arm
 from aesweep.results import BASELINE_PARAM, BaselineCache
 
 RESULT_FILE = "result.json"
@@ -36,7 +45,8 @@ def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> d
 
     Censored at the *full* budget (N + 1 episodes, C + 1 steps), exactly as the final
     metrics are, so a trial stopped now never looks better to the searcher than it would
-    at the end of its budget.
+    at the end of its budget. The ``per_seed_*`` fields (:class:`aesweep.metrics.ArmSeeds`)
+    pair the trial with its baseline in the summary.
     """
     m = config.metrics
     censor = censoring(config)
@@ -47,15 +57,21 @@ def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> d
         per_seed.append(seed_metrics(head, steps[:episodes], [], m.threshold, m.window, censor))
         avg = moving_average(head, min(m.window, len(head)))
         moving.append(float(avg[-1]))
-    e2t = [s.episodes_to_threshold for s in per_seed]
+    seeds = ArmSeeds(
+        episodes=tuple(min(len(r), episodes) for r in progress.returns),
+        episodes_to_threshold=tuple(s.episodes_to_threshold for s in per_seed),
+        steps_to_threshold=tuple(s.steps_to_threshold for s in per_seed),
+        auc=tuple(s.auc for s in per_seed),
+        early_return=tuple(s.early_return for s in per_seed),
+        final_return=tuple(s.final_return for s in per_seed),
+    )
     return {
         "episodes": episodes,
         "env_steps": progress.env_steps,
         "moving_avg": float(np.mean(moving)),
         "auc": iqm([s.auc for s in per_seed]),  # IQM, as in the final report
-        "episodes_to_threshold": iqm(e2t),
-        "per_seed_episodes_to_threshold": e2t,
-        "per_seed_auc": [s.auc for s in per_seed],
+        "episodes_to_threshold": iqm([s.episodes_to_threshold for s in per_seed]),
+        **seeds.report_fields(),
         "steps_to_threshold": iqm([s.steps_to_threshold for s in per_seed]),
         "reached": float(np.mean([s.reached for s in per_seed])),
         "finished_budget": False,
@@ -63,7 +79,8 @@ def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> d
 
 
 def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> dict[str, Any]:
-    """The flat dict a finished trial reports: IQM across seeds of every metric, and more."""
+    """The flat dict a finished trial reports: IQM across seeds of every metric, the
+    per-seed figures that pair it with its baseline, and with it, the comparison's."""
     config = result["config"]
     out: dict[str, Any] = {
         "episodes": config["budget"]["episodes"],
@@ -79,16 +96,15 @@ def final_metrics(result: dict[str, Any], baseline: dict[str, Any] | None) -> di
     out["moving_avg"] = float(
         np.mean([moving_average(r, min(window, len(r)))[-1] for r in returns])
     )
-    out["per_seed_episodes_to_threshold"] = result["per_seed"]["episodes_to_threshold"]
-    out["per_seed_auc"] = result["per_seed"]["auc"]
+    out.update(ArmSeeds.from_result(result).report_fields())
     out["ae_wall_s"] = result["timing"]["ae_wall_s"]
     out["trial_wall_s"] = result["timing"]["wall_s"]
     out["agent_steps_per_s"] = result["timing"]["agent_steps_per_s"]
     if baseline is not None:
-        gain = compare(result, baseline, config["seed"])
-        out["gain"] = gain["aggregate"]["gain"]["geometric_mean"]
-        out["auc_delta"] = gain["aggregate"]["auc_delta"]["iqm"]
-        out["probability_of_improvement"] = gain["probability_of_improvement"][
+        comparison = compare_results(result, baseline, config["seed"])
+        out["gain"] = comparison.gain.geometric_mean
+        out["auc_delta"] = comparison.auc_delta.iqm if comparison.auc_delta is not None else None
+        out["probability_of_improvement"] = comparison.probability_of_improvement[
             "episodes_to_threshold"
         ]
     return out
@@ -103,6 +119,7 @@ def train_trial(
     checkpoint_every: int | None = None,
     baseline_cache: str | None = None,
     baseline_key: str | None = None,
+    cpu_capability: str | None = None,
 ) -> None:
     """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune.
 
@@ -115,6 +132,14 @@ def train_trial(
     cache = BaselineCache.at(baseline_cache) if baseline_cache and baseline_key else None
     if params.get(BASELINE_PARAM):
         config = TrialConfig.from_dict({**base_trial, "arm": "baseline"})
+        # The key holds the driver's CPU capability: a result from another one must not
+        # go into the cache under it (torch's kernels differ between them).
+        if cpu_capability is not None and (here := current_capability()) != cpu_capability:
+            raise RuntimeError(
+                f"this worker ({os.uname().nodename}) runs torch with CPU capability {here}, "
+                f"the driver with {cpu_capability}: the baseline's cache key is the "
+                "driver's; set ATEN_CPU_CAPABILITY alike on every node"
+            )
         result = run_reported(
             config, report_every, None, threads, checkpoint_every, scheduled=False
         )
@@ -137,11 +162,31 @@ def confirm_trial(
     report_every: int,
     threads: int = 1,
     checkpoint_every: int | None = None,
+    code: dict[str, Any] | None = None,
 ) -> None:
-    """One run of a confirmation (``params["run"]`` names it in ``runs``): a top config
-    or a paired baseline on fresh seeds, reported and checkpointed like a sweep trial."""
+    """One run of a race's round (``params["run"]`` names it in ``runs``): a candidate
+    or a paired baseline on the round's fresh seeds, reported and checkpointed like a
+    sweep trial. A run that diverges ends as "failed" with its reason (FAILED_FILE in
+    its final checkpoint), not as an error: it would only diverge again, and the race
+    decides it "failed" and goes on."""
     config = TrialConfig.from_dict(runs[params["run"]])
-    run_reported(config, report_every, None, threads, checkpoint_every)
+    # A worker with other code or another CPU capability than the race's would compute
+    # numbers the race cannot pool: refuse before computing anything.
+    here = code_fingerprint(config.scenario.backend)
+    if code is not None and here != code:
+        diffs = ", ".join(k for k in sorted(code) if code.get(k) != here.get(k))
+        raise RuntimeError(
+            f"this worker ({os.uname().nodename}) differs from the race's code in {diffs} "
+            f"(CPU capability here {here.get('cpu_capability')}, the race's "
+            f"{code.get('cpu_capability')}): run the race on workers like its driver"
+        )
+    try:
+        run_reported(config, report_every, None, threads, checkpoint_every)
+    except DivergenceError as err:
+        with tempfile.TemporaryDirectory() as tmp:
+            with open(os.path.join(tmp, FAILED_FILE), "w") as f:
+                json.dump({"reason": f"DivergenceError: {err}"}, f)
+            tune.report({"failed": str(err)}, checkpoint=tune.Checkpoint.from_directory(tmp))
 
 
 def run_reported(

@@ -4,8 +4,9 @@
 # (ae.bounds); ASHA stops trials whose AUC so far trails the others. The objective is
 # AUC (mean return over the budget), which never saturates: under σ_env 0.01 most seeds
 # never reach the threshold, so episodes to threshold would be a flat objective.
-# The top 3 are then confirmed on 8 fresh seeds x 1000 episodes against a baseline on
-# those seeds: the confirmed figures are the ones to quote.
+# The top 3 are then raced against the baseline on fresh seeds x 1000 episodes (rounds of
+# 16 seeds, up to 64) until each is decided better, worse or equivalent (±20 AUC points)
+# at α 0.05 over the three: the race's figures are the ones to quote.
 # Wall time on the project's 2-core machine (2026-12-13): the search 49 minutes (30
 # trials + the baseline, two at a time; ASHA stopped 8 at 150 episodes and 6 at 300).
 # Results: docs/results.md and docs/results/optuna/.
@@ -23,6 +24,6 @@ search: {sampler: tpe, num_samples: 30, max_concurrent: 2, seed: 0}
 objective: {metric: auc, mode: max}
 scheduler: {type: asha, metric: auc, mode: max, grace_period: 150, max_t: 600,
             reduction_factor: 2}
-confirm: {top: 3, seeds: 8, episodes: 1000}
+confirm: {top: 3, round_seeds: 16, max_seeds: 64, episodes: 1000}
 baseline: true
 report_every: 25

@@ -1,10 +1,16 @@
-"""The baseline cache key changes with the code and libraries a baseline depends on."""
+"""The baseline cache key changes with the code, libraries and CPU capability a baseline
+depends on."""
 
 from __future__ import annotations
 
 import ast
+import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -14,7 +20,9 @@ from aesweep.fingerprint import (
     PACKAGE_DIR,
     TRIAL_MODULES,
     baseline_fingerprint,
+    code_fingerprint,
     library_versions,
+    source_fingerprint,
 )
 from aesweep.results import baseline_key
 
@@ -91,3 +99,81 @@ def test_envpool_version_is_in_the_keys_of_envpool_runs_only() -> None:
     assert "envpool" not in baseline_fingerprint()["libraries"]  # type: ignore[operator]
     assert baseline_key(envpool) != baseline_key(TrialConfig())
     assert result_key(envpool.to_dict()) != result_key(TrialConfig().to_dict())
+
+
+_CAPABILITY_PROBE = """
+import json
+
+import torch
+
+from aesweep.config import TrialConfig
+from aesweep.fingerprint import baseline_fingerprint, result_key
+from aesweep.pipeline import run_arm
+from aesweep.results import baseline_key
+
+config = TrialConfig.from_dict(
+    {
+        "arm": "baseline",
+        "seeds": 1,
+        "budget": {"episodes": 1, "max_env_steps": 20},
+        "metrics": {"window": 1, "eval_episodes": 0},
+    }
+)
+result = run_arm(config)
+print(
+    json.dumps(
+        {
+            "torch": torch.backends.cpu.get_cpu_capability(),
+            "fingerprint": baseline_fingerprint()["cpu_capability"],
+            "recorded": result["code"]["cpu_capability"],
+            "code": sorted(result["code"]),
+            "baseline_key": baseline_key(config),
+            "result_key": result_key(config.to_dict()),
+        }
+    )
+)
+"""
+
+
+def _probe(capability: str | None) -> dict[str, Any]:
+    """What a fresh interpreter runs with under ATEN_CPU_CAPABILITY (None: unset, native)."""
+    env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+    if capability is not None:
+        env["ATEN_CPU_CAPABILITY"] = capability
+    proc = subprocess.run(
+        [sys.executable, "-c", _CAPABILITY_PROBE],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    return dict(json.loads(proc.stdout.splitlines()[-1]))
+
+
+def test_the_cpu_capability_is_in_the_keys_and_the_result() -> None:
+    """torch's kernels differ between instruction sets (other weights under ``default``
+    than ``avx2``, same code and versions): a cache key must tell them apart."""
+    native, default = _probe(None), _probe("default")
+    assert default["torch"] == "DEFAULT"
+    for probe in (native, default):  # each records what it ran with
+        assert probe["recorded"] == probe["fingerprint"] == probe["torch"]
+        assert probe["code"] == [
+            "baseline_source_sha256",
+            "cpu_capability",
+            "libraries",
+            "source_sha256",
+        ]
+    if native["torch"].upper() == "DEFAULT":
+        pytest.skip("this machine's native CPU capability is itself DEFAULT")
+    assert native["baseline_key"] != default["baseline_key"]
+    assert native["result_key"] != default["result_key"]
+
+
+def test_the_code_a_result_was_computed_with() -> None:
+    code = code_fingerprint()
+    assert code["source_sha256"] == source_fingerprint(TRIAL_MODULES)
+    assert code["baseline_source_sha256"] == source_fingerprint(BASELINE_MODULES)
+    assert code["libraries"] == library_versions()
+    assert code["cpu_capability"] == baseline_fingerprint()["cpu_capability"]
+    assert "envpool" in code_fingerprint("envpool")["libraries"]  # type: ignore[operator]

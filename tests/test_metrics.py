@@ -1,18 +1,26 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
 
+from aesweep import results
 from aesweep.config import TrialConfig
 from aesweep.metrics import (
     DIRECTIONS,
+    METRIC_NAMES,
+    ArmSeeds,
     Censoring,
+    Comparison,
+    Gain,
     aggregate,
-    auc_delta,
     censoring,
     combined_bound,
+    compare_arms,
+    compare_results,
     early_return,
     format_gain,
     format_number,
@@ -21,7 +29,6 @@ from aesweep.metrics import (
     iqm_is_lower_bound,
     is_lower_better,
     moving_average,
-    paired_gain,
     probability_of_improvement,
     ratio_bounds,
     seed_metrics,
@@ -29,6 +36,20 @@ from aesweep.metrics import (
 
 # N = 600 episodes of LunarLander (1000 steps at most): C = 600,000.
 BUDGET = Censoring(episodes=600, step_ceiling=600_000)
+
+
+def gain_of(
+    baseline_e2t: list[int],
+    augmented_e2t: list[int],
+    episodes: int,
+    baseline_ran: list[int] | None = None,
+    augmented_ran: list[int] | None = None,
+) -> Gain:
+    """The gain of :func:`compare_arms` from e2t alone; ``*_ran``: episodes per seed
+    (default: all N)."""
+    base = ArmSeeds(tuple(baseline_ran or [episodes] * len(baseline_e2t)), tuple(baseline_e2t))
+    aug = ArmSeeds(tuple(augmented_ran or [episodes] * len(augmented_e2t)), tuple(augmented_e2t))
+    return compare_arms(base, aug, episodes, seed=0).gain
 
 
 def test_moving_average_by_hand() -> None:
@@ -126,15 +147,14 @@ def test_probability_of_improvement_by_hand() -> None:
 
 
 def test_gain_is_the_geometric_mean_of_the_ratios() -> None:
-    rng = np.random.default_rng(0)
-    gain = paired_gain([600, 300], [300, 600], 600, rng)  # ratios 2 and 0.5
-    assert gain["per_seed"] == [2.0, 0.5]
-    assert gain["geometric_mean"] == pytest.approx(1.0)  # not the arithmetic 1.25
+    gain = gain_of([600, 300], [300, 600], 600)  # ratios 2 and 0.5
+    assert gain.ratio == (2.0, 0.5)
+    assert gain.geometric_mean == pytest.approx(1.0)  # not the arithmetic 1.25
     # Two seeds: resampled mean logs are -ln 2, 0 or ln 2, so the CI is [0.5, 2].
-    assert gain["ci95"] == pytest.approx([0.5, 2.0])
-    assert gain["bound"] == "exact" and not gain["is_lower_bound"]
-    assert paired_gain([800, 200], [100, 100], 900, rng)["geometric_mean"] == pytest.approx(4.0)
-    assert paired_gain([300], [100], 600, rng)["ci95"] is None
+    assert gain.ci95 == pytest.approx((0.5, 2.0))
+    assert gain.bound == "exact" and not gain.is_lower_bound
+    assert gain_of([800, 200], [100, 100], 900).geometric_mean == pytest.approx(4.0)
+    assert gain_of([300], [100], 600).ci95 is None
 
 
 def test_ratio_bounds_under_censoring() -> None:
@@ -149,27 +169,31 @@ def test_ratio_bounds_under_censoring() -> None:
 
 
 def test_gain_against_a_censored_baseline_is_a_lower_bound() -> None:
-    rng = np.random.default_rng(0)
     # N = 600: the baseline misses on seed 0 (601); the augmented agent reaches at 300/200.
-    gain = paired_gain([601, 400], [300, 200], 600, rng)
-    assert gain["ratio_bound"] == ["lower", "exact"]
-    assert gain["bound"] == "lower" and gain["is_lower_bound"]
-    assert gain["censored_baseline_seeds"] == 1
-    assert gain["geometric_mean"] == pytest.approx(math.sqrt(601 / 300 * 2))
+    gain = gain_of([601, 400], [300, 200], 600)
+    assert gain.ratio_bound == ("lower", "exact")
+    assert gain.bound == "lower" and gain.is_lower_bound
+    assert gain.censored_baseline_seeds == 1
+    assert gain.geometric_mean == pytest.approx(math.sqrt(601 / 300 * 2))
     # Both missing on one seed: that ratio (1) says nothing; the aggregate is undetermined.
-    both = paired_gain([601, 400], [601, 200], 600, rng)
-    assert both["ratio_bound"] == ["unknown", "exact"]
-    assert both["bound"] == "unknown" and not both["is_lower_bound"]
-    assert both["censored_baseline_seeds"] == 1
+    both = gain_of([601, 400], [601, 200], 600)
+    assert both.ratio_bound == ("unknown", "exact")
+    assert both.bound == "unknown" and not both.is_lower_bound
+    assert both.censored_baseline_seeds == 1
     # The augmented agent misses where the baseline reached: an upper bound.
-    assert paired_gain([300, 400], [601, 200], 600, rng)["bound"] == "upper"
+    assert gain_of([300, 400], [601, 200], 600).bound == "upper"
 
 
 def test_auc_delta_by_hand() -> None:
-    delta = auc_delta([0.0, 0.0, 0.0, 100.0], [10.0, 20.0, 30.0, 40.0], np.random.default_rng(0))
-    assert delta["per_seed"] == [10.0, 20.0, 30.0, -60.0]
-    assert delta["mean"] == 0.0
-    assert delta["iqm"] == pytest.approx(15.0)  # the middle half of -60, 10, 20, 30
+    base = ArmSeeds((4,) * 4, (5,) * 4, auc=(0.0, 0.0, 0.0, 100.0))
+    aug = ArmSeeds((4,) * 4, (5,) * 4, auc=(10.0, 20.0, 30.0, 40.0))
+    delta = compare_arms(base, aug, 4, seed=0).auc_delta
+    assert delta is not None
+    assert delta.per_seed == (10.0, 20.0, 30.0, -60.0)
+    assert delta.mean == 0.0
+    assert delta.iqm == pytest.approx(15.0)  # the middle half of -60, 10, 20, 30
+    # Without a per-seed auc on either side (an older report): no AUC Δ.
+    assert compare_arms(replace(base, auc=None), aug, 4, seed=0).auc_delta is None
 
 
 def test_directions_table() -> None:
@@ -204,13 +228,12 @@ def test_early_return_by_hand() -> None:
 
 def test_a_seed_stopped_before_its_budget_bounds_nothing() -> None:
     """Not reached in 200 of 600 episodes says nothing about the rest: no '≤' mark."""
-    rng = np.random.default_rng(0)
-    full = paired_gain([500, 400], [601, 200], 600, rng)
-    assert full["ratio_bound"] == ["upper", "exact"]
-    stopped = paired_gain([500, 400], [601, 200], 600, rng, None, [False, True])
-    assert stopped["ratio_bound"] == ["unknown", "exact"] and stopped["bound"] == "unknown"
-    capped_baseline = paired_gain([601, 400], [300, 200], 600, rng, [False, True], None)
-    assert capped_baseline["ratio_bound"][0] == "unknown"
+    full = gain_of([500, 400], [601, 200], 600)
+    assert full.ratio_bound == ("upper", "exact")
+    stopped = gain_of([500, 400], [601, 200], 600, None, [200, 600])
+    assert stopped.ratio_bound == ("unknown", "exact") and stopped.bound == "unknown"
+    capped_baseline = gain_of([601, 400], [300, 200], 600, [200, 600], None)
+    assert capped_baseline.ratio_bound[0] == "unknown"
 
 
 def test_an_iqm_over_censored_seeds_is_marked_as_a_lower_bound() -> None:
@@ -221,3 +244,127 @@ def test_an_iqm_over_censored_seeds_is_marked_as_a_lower_bound() -> None:
     stat = {**aggregate(values, np.random.default_rng(0)), "lower_bound": True}
     assert format_stat(stat, 1, 1000).startswith("≥ 775.5")
     assert format_stat({"iqm": 1001.0, "ci95": None, "lower_bound": True}, 1, 1000) == "> 1000"
+
+
+# ---------------------------------------------------------------------------
+# One paired comparison, from full results and from a trial's report alike
+
+# N = 4 episodes, W = 2, T = 10, budget.max_env_steps = 300 (C = 300). The cap ends every
+# agent at lockstep step 300: a seed of 100-step episodes has then run 3 of its 4.
+CAPPED = {"seeds": 5, "budget": {"episodes": 4, "max_env_steps": 300}}
+CAPPED_METRICS = {"window": 2, "threshold": 10.0}
+# Per seed: returns, steps per episode. e2t baseline 2, 5 (3 episodes), 3, 5, 3;
+# augmented 5 (3 episodes), 2, 2, 3, 5.
+CAPPED_BASE = [([10.0] * 4, 50), ([0.0] * 3, 100), ([0.0] + [10.0] * 3, 50), ([0.0] * 4, 50)]
+CAPPED_BASE.append(([0.0] + [10.0] * 3, 50))
+CAPPED_AUG = [([0.0] * 3, 100), ([10.0] * 4, 50), ([10.0] * 4, 50), ([0.0] + [10.0] * 3, 50)]
+CAPPED_AUG.append(([0.0] * 4, 50))
+
+
+def _capped_result(arm: str, seeds: list[tuple[list[float], int]]) -> dict[str, Any]:
+    """An arm's full result (its per_seed section as pipeline.score_arm makes it)."""
+    config = TrialConfig.from_dict({**CAPPED, "metrics": CAPPED_METRICS, "arm": arm})
+    censor = censoring(config)
+    assert censor == Censoring(4, 300)
+    steps = [[n] * len(r) for r, n in seeds]
+    scored = [seed_metrics(r, [n] * len(r), [], 10.0, 2, censor) for r, n in seeds]
+    per_seed: dict[str, Any] = {"returns": [r for r, _ in seeds], "episode_steps": steps}
+    for name in METRIC_NAMES:
+        per_seed[name] = [getattr(m, name) for m in scored]
+    return {"config": config.to_dict(), "seeds": config.seed_list, "per_seed": per_seed}
+
+
+def test_a_seed_a_step_cap_ended_before_n_bounds_nothing() -> None:
+    base = _capped_result("baseline", CAPPED_BASE)
+    aug = _capped_result("ae", CAPPED_AUG)
+    assert base["per_seed"]["episodes_to_threshold"] == [2, 5, 3, 5, 3]
+    assert aug["per_seed"]["episodes_to_threshold"] == [5, 2, 2, 3, 5]
+    comparison = compare_results(aug, base, seed=0)
+    gain = comparison.gain
+    assert gain.ratio == pytest.approx((2 / 5, 5 / 2, 3 / 2, 5 / 3, 3 / 5))
+    # Seed 0: the augmented agent stopped at 3 of 4 episodes without reaching T: it could
+    # have reached it at episode 4, so 2/5 bounds nothing ("≤" would be false). Seed 1:
+    # the same for the baseline ("≥" would be false). Seeds 2-4 ran all 4 episodes.
+    assert gain.ratio_bound == ("unknown", "unknown", "exact", "lower", "upper")
+    assert gain.bound == "unknown" and not gain.is_lower_bound
+    assert gain.censored_baseline_seeds == 2
+    # 0.4 · 2.5 = 1 and 5/3 · 0.6 = 1: the geometric mean is 1.5^(1/5).
+    assert gain.geometric_mean == pytest.approx(1.5**0.2)
+    assert comparison.baseline_complete == (True, False, True, True, True)
+    assert comparison.augmented_complete == (False, True, True, True, True)
+    # auc: augmented 0, 10, 10, 7.5, 0 against 10, 0, 7.5, 0, 7.5.
+    delta = comparison.auc_delta
+    assert delta is not None and delta.per_seed == (-10.0, 10.0, 2.5, 7.5, -7.5)
+    assert delta.mean == pytest.approx(0.5)
+    assert delta.iqm == pytest.approx(2.5 / 3)  # the middle three: -7.5, 2.5, 7.5
+    # e2t pairs, lower is better: each 5 ties twice (1), each 2 ties once and wins four
+    # times (4.5), the 3 wins twice and ties twice (3): (2 + 9 + 3) / 25.
+    p = comparison.probability_of_improvement
+    assert p["episodes_to_threshold"] == pytest.approx(14 / 25)
+    assert set(p) == {
+        "episodes_to_threshold",
+        "steps_to_threshold",
+        "auc",
+        "early_return",
+        "final_return",
+    }
+    data = comparison.to_dict()
+    assert data["gain"]["ratio_bound"] == ["unknown", "unknown", "exact", "lower", "upper"]
+    assert data["complete"]["augmented"] == [False, True, True, True, True]
+    assert data["auc_delta"]["per_seed"] == [-10.0, 10.0, 2.5, 7.5, -7.5]
+
+
+def _capped_report() -> dict[str, Any]:
+    """The augmented arm's final Tune report (trainable.final_metrics), by hand."""
+    return {
+        "episodes": 4,
+        "finished_budget": True,
+        "per_seed_episodes": [3, 4, 4, 4, 4],
+        "per_seed_episodes_to_threshold": [5, 2, 2, 3, 5],
+        "per_seed_steps_to_threshold": [301, 100, 100, 150, 301],
+        "per_seed_auc": [0.0, 10.0, 10.0, 7.5, 0.0],
+        "per_seed_early_return": [0.0, 10.0, 10.0, 0.0, 0.0],  # the first N/4 = 1 episode
+        "per_seed_final_return": [0.0, 10.0, 10.0, 10.0, 0.0],  # the last W = 2
+    }
+
+
+def test_the_summary_and_the_full_result_make_one_comparison() -> None:
+    base = _capped_result("baseline", CAPPED_BASE)
+    aug = _capped_result("ae", CAPPED_AUG)
+    report = _capped_report()
+    full = compare_results(aug, base, seed=0)
+    assert ArmSeeds.from_report(report, 4) == ArmSeeds.from_result(aug)
+    assert ArmSeeds.from_result(aug).report_fields() == {
+        k: v for k, v in report.items() if k.startswith("per_seed_")
+    }
+    from_report = compare_arms(
+        ArmSeeds.from_result(base, episodes=4), ArmSeeds.from_report(report, 4), 4, seed=0
+    )
+    assert isinstance(full, Comparison) and from_report == full
+    # The summary's figure is that comparison: the capped seed bounds nothing.
+    summary = results.trial_gain(report, base, 4, seed=0)
+    assert summary == results.gain_summary(full)
+    assert summary["ratio_bound"] == ["unknown", "unknown", "exact", "lower", "upper"]
+    assert summary["bound"] == "unknown"
+    assert summary["geometric_mean"] == pytest.approx(1.5**0.2)
+    assert summary["probability_of_improvement"] == pytest.approx(14 / 25)
+    assert summary["auc_delta"]["per_seed"] == [-10.0, 10.0, 2.5, 7.5, -7.5]
+    # A report from before per_seed_episodes: one flag for every seed, as before.
+    old = {k: v for k, v in report.items() if k != "per_seed_episodes"}
+    assert results.trial_gain(old, base, 4, seed=0)["ratio_bound"][0] == "upper"
+    running = {**old, "finished_budget": False, "episodes": 2}
+    bounds = results.trial_gain(running, base, 4, seed=0)["ratio_bound"]
+    assert bounds == ["unknown", "unknown", "exact", "lower", "unknown"]  # seed 4 not "upper"
+
+
+def test_a_running_report_is_compared_with_the_baseline_over_as_many_episodes() -> None:
+    base = _capped_result("baseline", CAPPED_BASE)
+    # 2 of 4 episodes: the baseline's auc, early and final return over its first 2.
+    seeds = ArmSeeds.from_result(base, episodes=2)
+    assert seeds.auc == (10.0, 0.0, 5.0, 0.0, 5.0)
+    assert seeds.early_return == (10.0, 0.0, 0.0, 0.0, 0.0)
+    assert seeds.final_return == (10.0, 0.0, 5.0, 0.0, 5.0)
+    # Reaching T is censored at the full budget: the full run's, as is each completeness.
+    assert seeds.episodes_to_threshold == (2, 5, 3, 5, 3)
+    assert seeds.complete(4) == (True, False, True, True, True)
+    assert ArmSeeds.from_result(base, episodes=4) == ArmSeeds.from_result(base)

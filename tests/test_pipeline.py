@@ -7,6 +7,7 @@ from typing import Any
 import pytest
 
 from aesweep.config import TrialConfig
+from aesweep.fingerprint import code_fingerprint
 from aesweep.metrics import METRIC_NAMES
 from aesweep.pipeline import compare, run_arm, run_trial, score_arm
 
@@ -33,6 +34,7 @@ def test_paired_trial_is_reproducible_and_complete() -> None:
     assert without_timing(a) == without_timing(b)
 
     assert a["arm"] == "ae" and a["seeds"] == config.seed_list and len(set(a["seeds"])) == 2
+    assert a["code"] == a["baseline"]["code"] == code_fingerprint()  # what it ran with
     assert a["baseline"]["arm"] == "baseline" and a["baseline"]["ae"] is None
     for name in METRIC_NAMES:
         assert len(a["per_seed"][name]) == 2
@@ -136,3 +138,67 @@ def test_steps_dropped_on_a_resume_count_towards_steps_to_threshold() -> None:
     assert resumed["per_seed"]["steps_to_threshold"] == [35]
     assert resumed["per_seed"]["episode_steps"] == [[10, 10, 10]]  # lengths stay true
     assert resumed["per_seed"]["episodes_to_threshold"] == [3]
+
+
+def test_a_trials_reports_pair_it_with_its_baseline_seed_by_seed() -> None:
+    """final_metrics and running_metrics report each seed's episodes, so the summary's
+    comparison is the full result's: a seed a step cap ended early bounds nothing."""
+    from aesweep.dqn import Progress
+    from aesweep.metrics import compare_results
+    from aesweep.results import gain_summary, trial_gain
+    from aesweep.trainable import final_metrics, running_metrics
+
+    # N = 4, W = 2, T = 10, a cap of 300 lockstep steps. Augmented: seed 0 (100-step
+    # episodes) ran 3 episodes and never reached T (e2t 5), seed 1 reached it at 2.
+    # Baseline: e2t 2 and 3. Ratios 2/5 (bounds nothing: seed 0 could have reached T in
+    # its 4th episode) and 3/2 (exact).
+    config = TrialConfig.from_dict(
+        {
+            "seeds": 2,
+            "budget": {"episodes": 4, "max_env_steps": 300},
+            "metrics": {"window": 2, "threshold": 10.0},
+        }
+    )
+    timing = {"wall_s": 1.0, "ae_wall_s": 0.0, "env_steps": 600, "agent_steps_per_s": 600.0}
+
+    def arm(arm_config: TrialConfig, returns: list[list[float]], steps: list[int]) -> dict:
+        scored = score_arm(
+            arm_config,
+            returns,
+            [[n] * len(r) for r, n in zip(returns, steps, strict=True)],
+            [[] for _ in returns],
+            [[1.0] * len(r) for r in returns],
+        )
+        return {"config": arm_config.to_dict(), "seeds": arm_config.seed_list, **scored}
+
+    aug_returns = [[0.0] * 3, [10.0] * 4]
+    aug = {**arm(config, aug_returns, [100, 50]), "timing": timing}
+    base = arm(replace(config, arm="baseline"), [[10.0] * 4, [0.0] + [10.0] * 3], [50, 50])
+    assert aug["per_seed"]["episodes_to_threshold"] == [5, 2]
+    assert base["per_seed"]["episodes_to_threshold"] == [2, 3]
+
+    final = final_metrics(aug, base)
+    assert final["per_seed_episodes"] == [3, 4] and final["finished_budget"]
+    summary = trial_gain(final, base, 4, config.seed)
+    assert summary == gain_summary(compare_results(aug, base, config.seed))
+    assert summary["ratio_bound"] == ["unknown", "exact"] and summary["bound"] == "unknown"
+    assert final["gain"] == pytest.approx(math.sqrt(2 / 5 * 3 / 2))
+    assert final["gain"] == summary["geometric_mean"]
+
+    # Two episodes in: the figures cover them on both seeds.
+    progress = Progress(
+        episodes=[2, 2],
+        env_steps=300,
+        returns=[r[:2] for r in aug_returns],
+        elapsed_s=0.0,
+        budget_episodes=4,
+        episode_steps=[[100, 100], [50, 50]],
+    )
+    running = running_metrics(progress, config, 2)
+    assert running["per_seed_episodes"] == [2, 2]
+    assert running["per_seed_episodes_to_threshold"] == [5, 2]
+    assert running["per_seed_auc"] == [0.0, 10.0]
+    summary = trial_gain(running, base, 4, config.seed)
+    assert summary["ratio_bound"] == ["unknown", "exact"]
+    # auc over the first 2 episodes on both arms: 0 and 10 against 10 and 5.
+    assert summary["auc_delta"]["per_seed"] == [-10.0, 5.0]

@@ -68,6 +68,7 @@ def _report(trial_id: str, result: dict[str, Any]) -> dict[str, Any]:
     """The flat dict a finished trial reports to Tune (as trainable.final_metrics)."""
     out: dict[str, Any] = {"trial_id": trial_id, "episodes": 8, "finished_budget": True}
     out.update({name: stats["iqm"] for name, stats in result["aggregate"].items()})
+    out["per_seed_episodes"] = [len(r) for r in result["per_seed"]["returns"]]
     out["per_seed_episodes_to_threshold"] = result["per_seed"]["episodes_to_threshold"]
     out["per_seed_auc"] = result["per_seed"]["auc"]
     return out
@@ -315,6 +316,48 @@ def test_report_table_and_plots_without_warnings(sweep: Path, tmp_path: Path) ->
     # Two trials with the same objective value: importances would be equal, so none.
     assert "optuna_history_scenario0.png" in names
     assert "optuna_importance_scenario0.png" not in names
+
+
+def test_report_marks_a_gain_as_an_upper_bound_when_only_the_augmented_arm_missed(
+    tmp_path: Path,
+) -> None:
+    """Every seed of both arms ran all N = 8 episodes; the baseline reached T on both
+    seeds (e2t 2 and 8), the augmented agent on seed 1 only (e2t 2; seed 0: > 8). The
+    truth is at most the figure: "≤", never "?"."""
+    exp = tmp_path / "res" / "fake"
+    exp.mkdir(parents=True)
+    (exp / results.SPEC_FILE).write_text(json.dumps(SPEC))
+    spec = results.load_experiment_spec(exp)
+    base_config = spec.scenario_trial(spec.scenarios[0])
+    baseline_returns = [[10.0] * 8, [0.0] * 6 + [10.0] * 2]
+    baseline = _result(replace(base_config, arm="baseline"), baseline_returns)
+    assert baseline["per_seed"]["episodes_to_threshold"] == [2, 8]
+    cache = results.BaselineCache(tmp_path / "res" / "baselines")
+    cache.put(results.baseline_key(base_config), json_safe(baseline))
+    result = _result(base_config.with_overrides({"ae.latent_dim": 2}), [[0.0] * 8, [10.0] * 8])
+    assert result["per_seed"]["episodes_to_threshold"] == [9, 2]
+    folder = _trial_dir(exp, "d4", 0, 2)
+    (folder / "checkpoint_000000").mkdir()
+    (folder / "checkpoint_000000" / results.RESULT_FILE).write_text(json.dumps(json_safe(result)))
+    _write_reports(folder, [_report("d4", result)])
+    state = [json.dumps({"trial_id": "d4", "status": "TERMINATED"}), json.dumps({})]
+    state_file = exp / "scenario-0" / "experiment_state-2025-01-01_00-00-00.json"
+    state_file.write_text(json.dumps({"trial_data": [state]}))
+
+    out = tmp_path / "report"
+    report.build_report(exp, out)
+    markdown = (out / "report.md").read_text()
+    lines = markdown.splitlines()
+    header = [c.strip() for c in next(x for x in lines if x.startswith("| rank")).split("|")]
+    row = [c.strip() for c in next(x for x in lines if x.startswith("| 1 ")).split("|")]
+    # Ratios 2/9 (an upper bound: seed 0 would need more than 8) and 8/2 (exact):
+    # the geometric mean sqrt(8/9) = 0.943.
+    assert row[header.index("gain")].startswith("≤ 0.94")
+    assert "≤: an upper bound" in markdown and "?: undetermined" not in markdown
+    # The summary pairs the trial's last report the same way.
+    (trial,) = results.summarize(exp)["trials"]
+    assert trial["gain"]["ratio_bound"] == ["upper", "exact"]
+    assert trial["gain"]["bound"] == "upper"
 
 
 def test_log_band_is_positive_where_the_normal_band_is_not() -> None:

@@ -51,11 +51,28 @@ def test_confirm_settings(tmp_path: Path) -> None:
     text = "space: {ae.latent_dim: {type: int, low: 1, high: 16}}\nconfirm: {top: 2}\n"
     spec = load_sweep_spec(write(tmp_path, text))
     assert spec.confirm is not None
-    assert (spec.confirm.top, spec.confirm.seeds, spec.confirm.episodes) == (2, 8, None)
-    with pytest.raises(ConfigError, match=r"confirm\.seeds: must be <= 64"):
-        load_sweep_spec(write(tmp_path, text.replace("top: 2", "seeds: 65")))
-    with pytest.raises(ConfigError, match=r"confirm\.tpo: unknown key"):
-        load_sweep_spec(write(tmp_path, text.replace("top: 2", "tpo: 2")))
+    c = spec.confirm
+    assert (c.top, c.round_seeds, c.max_seeds, c.alpha, c.metric, c.episodes) == (
+        2, 16, 64, 0.05, "auc", None
+    )  # fmt: skip
+    refused = {
+        "seeds: 65": r"confirm\.seeds: must be <= 64",
+        "tpo: 2": r"confirm\.tpo: unknown key",
+        "round_seeds: 1": r"confirm\.round_seeds: must be >= 2",
+        "round_seeds: 16, max_seeds: 40": r"confirm\.max_seeds: must be a multiple of round_seeds",
+        "seeds: 8, round_seeds: 4": r"confirm\.seeds: is a fixed design",
+        "alpha: 0.5": r"confirm\.alpha: must be in \(0, 0\.5\)",
+        "metric: aucc": r"confirm\.metric: unknown race metric 'aucc' \(did you mean 'auc'\?\)",
+        "metric: episodes_to_threshold": r"confirm\.delta: is required with metric",
+        "delta: -1": r"confirm\.delta: must be > 0",
+        "round_seeds: 2, max_seeds: 256": r"confirm\.max_seeds: must be at most 64 rounds",
+        "metric: eval_return}\nmetrics: {eval_episodes: 0": r"eval_return needs evaluation",
+    }
+    for given, message in refused.items():
+        with pytest.raises(ConfigError, match=message):
+            load_sweep_spec(write(tmp_path, text.replace("top: 2", given)))
+    fixed = load_sweep_spec(write(tmp_path, text.replace("top: 2", "seeds: 8")))
+    assert fixed.confirm is not None and fixed.confirm.seeds == 8
 
 
 def test_grid_space(tmp_path: Path) -> None:

@@ -275,16 +275,22 @@ def test_smoke_sweep_on_s3_then_status_export_report_and_the_baseline_cache(
     study = downloaded_study(s3, "res/smoke/optuna.journal", "smoke.scenario-0", tmp_path)
     assert len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]) == 3
 
-    # confirm: the top config on fresh seeds, its runs and summary in the store too.
+    # confirm: the top config raced on fresh seeds, its plan, rounds and state in the store.
     confirmed = run_cli(
-        cluster, "confirm", f"{url}/smoke", "--top", "1", "--seeds", "2", "--episodes", "6",
-        cwd=tmp_path,
+        cluster, "confirm", f"{url}/smoke", "--top", "1", "--round-seeds", "2",
+        "--max-seeds", "4", "--episodes", "6", cwd=tmp_path,
     )  # fmt: skip
     assert confirmed.returncode == 0, confirmed.stdout[-2000:] + confirmed.stderr[-3000:]
     confirmation = json.loads(s3.read("res/smoke/summary.json"))["confirmed"]
-    assert confirmation["finished"] and confirmation["seeds"] == 2
-    assert s3.read("res/smoke/best.yaml").startswith(b"# best confirmed config")
-    assert any(k.startswith("res/smoke/confirm/") for k in s3.list_keys("res/smoke/"))
+    assert confirmation["finished"] and confirmation["rounds_done"] == 2
+    assert confirmation["candidates"][0]["seeds"] == 4
+    assert s3.read("res/smoke/best.yaml").startswith(b"# undecided: no candidate decided better")
+    keys = s3.list_keys("res/smoke/confirm/")
+    assert "res/smoke/confirm/plan.json" in keys
+    assert {
+        "res/smoke/confirm/rounds/round-0.json",
+        "res/smoke/confirm/rounds/round-1.json",
+    } <= set(keys)
     # One trial's result straight to the bucket.
     trial = run_cli(
         cluster, "trial", str(REPO / "configs" / "tiny.yaml"), "--out", f"s3://{BUCKET}/one",

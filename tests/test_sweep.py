@@ -18,7 +18,10 @@ import optuna
 import pytest
 import yaml
 
+from aesweep import confirm
 from aesweep.config import TrialConfig
+from aesweep.fingerprint import code_fingerprint
+from aesweep.results import load_experiment_spec, summarize
 from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
 
 TINY_SWEEP = """\
@@ -242,6 +245,7 @@ def _finished_search_trials(scenario: Path) -> list[Path]:
     return found
 
 
+@pytest.mark.slow  # keeps the default suite under 10 min (11 min 17 s on a slow day without)
 def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_path: Path) -> None:
     (tmp_path / "space.yaml").write_text(
         spec_text("resumable", samples=4, concurrent=1, episodes=15)
@@ -731,96 +735,153 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
     assert max(late) < max(early) + 100, (max(early), max(late))
 
 
-def test_sweep_with_confirm_reruns_the_top_on_fresh_seeds(
-    cluster: LocalCluster, tmp_path: Path
-) -> None:
-    text = spec_text("confirmed", samples=3, concurrent=2, episodes=6)
-    text += "confirm: {top: 2, seeds: 2, episodes: 8}\n"
+def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path) -> None:
+    text = spec_text("raced", samples=3, concurrent=2, episodes=6)
+    text += "confirm: {top: 2, round_seeds: 2, max_seeds: 4, episodes: 8}\n"
     (tmp_path / "space.yaml").write_text(text)
     proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    exp = tmp_path / "res" / "confirmed"
+    exp = tmp_path / "res" / "raced"
     summary = json.loads((exp / "summary.json").read_text())
-    confirmation = summary["confirmed"]
-    assert confirmation["finished"] and confirmation["seeds"] == 2
-    assert len(confirmation["candidates"]) == 2
+    race = summary["confirmed"]
+    assert race["finished"] and (race["rounds_done"], race["rounds_planned"]) == (2, 2)
+    assert race["settings"]["round_seeds"] == 2 and race["alpha_each"] == pytest.approx(0.025)
+    assert len(race["candidates"]) == 2
     searched_ids = [t["trial_id"] for t in summary["trials"]]
     searched_agents = {
         s for t in summary["trials"] for s in TrialConfig.from_dict(t["trial_config"]).seed_list
     }
-    for row in confirmation["candidates"]:
-        assert row["trial_id"] in searched_ids
-        confirmed = row["confirmed"]
-        assert not searched_agents & set(confirmed["agent_seeds"])  # fresh seeds
-        assert confirmed["aggregate"]["auc"]["iqm"] is not None and "gain" in confirmed
-        assert row["searched"]["metrics"]  # side by side
-    # The baseline on the fresh seeds went to the cache too.
-    (ref,) = confirmation["baselines"].values()
-    assert (tmp_path / "res" / "baselines" / f"{ref['key']}.json").exists()
-    # best.yaml is the best confirmed config.
+    plan = json.loads((exp / "confirm" / "plan.json").read_text())
+    rounds = [json.loads((exp / f"confirm/rounds/round-{r}.json").read_text()) for r in (0, 1)]
+    round_agents = [set(r["runs"]["baseline-0"]["seeds"]) for r in rounds]
+    assert not round_agents[0] & round_agents[1] and not searched_agents & set().union(
+        *round_agents
+    )
+    for row in race["candidates"]:
+        assert row["trial_id"] in searched_ids and row["searched"]["metrics"]
+        # 4 seeds cannot decide at α 0.025: undecided, with Δ per seed in seed order.
+        assert row["verdict"] == "undecided" and row["seeds"] == 4 and not row["live"]
+        arm = [v for r in rounds for v in r["runs"][row["run"]]["per_seed"]["auc"]]
+        base = [v for r in rounds for v in r["runs"]["baseline-0"]["per_seed"]["auc"]]
+        assert row["deltas"] == pytest.approx([a - b for a, b in zip(arm, base, strict=True)])
+        assert [look["seeds"] for look in row["sequence"]] == [2, 4]
+        assert row["comparison"]["auc_delta"]["per_seed"] == pytest.approx(row["deltas"])
+    for record in rounds:  # every run from the plan's code, and its baseline in the cache
+        assert {run["code"]["source_sha256"] for run in record["runs"].values()} == {
+            plan["code"]["source_sha256"]
+        }
+        key = confirm.round_baseline_key(plan, "baseline-0", record["round"])
+        assert (tmp_path / "res" / "baselines" / f"{key}.json").exists()
+    assert race["cost"]["seeds"] == 12 and race["cost"]["fixed_design_seeds"] == 12
+    # No candidate decided better: best.yaml keeps the best estimate, marked undecided.
     best_text = (exp / "best.yaml").read_text()
-    assert best_text.startswith("# best confirmed config")
-    assert confirmation["best"]["rank_confirmed"] == 1
-    assert yaml.safe_load(best_text) == confirmation["best"]["trial_config"]
+    assert best_text.startswith("# undecided: no candidate decided better than the baseline")
+    assert yaml.safe_load(best_text) == race["best"]["trial_config"]
+    assert "no candidate decided better than the baseline" in proc.stdout
     status = aesweep("status", str(exp), cwd=tmp_path)
-    assert status.returncode == 0 and "confirmed on 2 fresh seeds" in status.stdout
+    assert status.returncode == 0 and "race (finished): round 2 of 2" in status.stdout
+    assert status.stdout.count("undecided") >= 2
     report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     markdown = (tmp_path / "report" / "report.md").read_text()
-    assert "## Confirmed on fresh seeds" in markdown
-    rows = [
-        r
-        for r in markdown.split("## Confirmed on fresh seeds")[1].splitlines()
-        if r[:3] in ("| 1", "| 2")
-    ]
-    assert len(rows) == 2
-    # export's first config is the best confirmed one.
+    assert "## The race on fresh seeds" in markdown and "(race.png)" in markdown
+    assert (tmp_path / "report" / "race_returns_scenario0.png").exists()
     exported = aesweep("export", str(exp), cwd=tmp_path)
-    assert yaml.safe_load(exported.stdout) == confirmation["best"]["trial_config"]
+    assert yaml.safe_load(exported.stdout) == race["best"]["trial_config"]
+    assert "undecided" in exported.stdout.splitlines()[0] and "undecided" in exported.stderr
+    done = aesweep("confirm", str(exp), cwd=tmp_path)
+    assert done.returncode == 0 and "already finished" in done.stdout
+
+
+@pytest.mark.slow  # keeps the default suite under 10 min
+def test_a_diverging_candidate_is_decided_failed_and_the_race_goes_on(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    (tmp_path / "space.yaml").write_text(spec_text("diverging", samples=2, episodes=6))
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "diverging"
+    # The race's plan as `confirm` makes it, with candidate-1 made to diverge on the
+    # fresh seeds (it did not in the search); `confirm` then continues that race.
+    spec = load_experiment_spec(exp)
+    race = confirm.settings(spec, {"round_seeds": 2, "max_seeds": 4, "episodes": 8})
+    plan = confirm.make_plan(spec, summarize(exp), race, code_fingerprint())
+    plan["configs"]["candidate-1"]["dqn"] |= {"lr": 1.0e30, "batch_size": 8}
+    (exp / "confirm").mkdir()
+    (exp / "confirm" / "plan.json").write_text(json.dumps(plan))
+    again = on_cluster(cluster, "confirm", str(exp), cwd=tmp_path)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    rows = {r["run"]: r for r in json.loads((exp / "confirm.json").read_text())["candidates"]}
+    assert rows["candidate-1"]["verdict"] == "failed" and rows["candidate-1"]["seeds"] == 0
+    assert "DivergenceError" in rows["candidate-1"]["failure"]
+    assert rows["candidate-0"]["verdict"] == "undecided" and rows["candidate-0"]["seeds"] == 4
+    status = aesweep("status", str(exp), cwd=tmp_path)
+    assert "failed: DivergenceError" in status.stdout
+
+
+def race_runs(exp: Path) -> dict[str, list[Any]]:
+    """Per run, every round's per-seed returns, from the race's round files."""
+    out: dict[str, list[Any]] = {}
+    for path in sorted((exp / "confirm" / "rounds").glob("round-*.json")):
+        for name, run in json.loads(path.read_text())["runs"].items():
+            out.setdefault(name, []).append(run["per_seed"]["returns"])
+    return out
 
 
 @pytest.mark.slow
-def test_confirm_interrupted_then_continued(cluster: LocalCluster, tmp_path: Path) -> None:
-    text = spec_text("toconfirm", samples=2, concurrent=2, episodes=5)
-    text += "baseline: false\ncheckpoint_every: 10\n"
+def test_a_killed_race_continues_to_the_same_decisions(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    # No checkpoint inside a run (checkpoint_every past the budget): a run in flight when
+    # the driver dies starts again from scratch, so every number can be compared exactly.
+    # (A run resumed from a mid-run checkpoint is not yet bit-identical: a later issue.)
+    text = spec_text("killed", samples=2, concurrent=2, episodes=5) + "checkpoint_every: 1000\n"
     (tmp_path / "space.yaml").write_text(text)
-    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    exp = tmp_path / "res" / "toconfirm"
-    cmd = [sys.executable, "-m", "aesweep.cli", "confirm", str(exp), "--top", "2"]
-    cmd += ["--seeds", "2", "--episodes", "150", "--address", cluster.address]
-    log = tmp_path / "confirm.log"
-    with log.open("wb") as out:
-        first = subprocess.Popen(
-            cmd, cwd=tmp_path, env=cluster.client_env, stdout=out, stderr=subprocess.STDOUT
-        )
-    folder = exp / "confirm"
+    for storage in ("calm", "res"):
+        proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", storage, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "6", "--episodes", "40"]
+    calm = on_cluster(cluster, "confirm", "calm/killed", *flags, cwd=tmp_path)
+    assert calm.returncode == 0, calm.stderr[-3000:]
+
+    exp = tmp_path / "res" / "killed"
+    cmd = [sys.executable, "-m", "aesweep.cli", "confirm", str(exp), *flags]
+    driver = subprocess.Popen(
+        [*cmd, "--address", cluster.address],
+        cwd=tmp_path,
+        env=cluster.client_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 300
-    # A checkpoint is on disk before the driver has registered it (Tune's save call
-    # is a second round trip); the second one is written only after the driver let
-    # the trial go on, so by then the first is Tune's to restore from.
-    while time.time() < deadline and not list(folder.glob("*/checkpoint_000001/state.pt")):
-        assert first.poll() is None, log.read_text()[-3000:]
+    # Mid-round: round 0 kept, round 1 started.
+    while time.time() < deadline and not list((exp / "confirm" / "round-1").glob("*/params.json")):
+        assert driver.poll() is None, "the race ended before it was killed"
         time.sleep(0.2)
-    first.send_signal(signal.SIGINT)
-    first.wait(timeout=120)
-    assert first.returncode == 130, log.read_text()[-3000:]
-    assert "aesweep confirm" in log.read_text()
-    assert not (exp / "confirm.json").exists()
+    driver.send_signal(signal.SIGKILL)
+    driver.wait(timeout=60)
+    assert (exp / "confirm/rounds/round-0.json").exists()
+    assert not (exp / "confirm/rounds/round-1.json").exists()
 
-    other = aesweep("confirm", str(exp), "--seeds", "3", cwd=tmp_path, env=cluster.client_env)
-    assert other.returncode == 1 and "already holds a confirmation" in other.stderr
+    # Another machine: only the sweep's spec, the plan and the finished rounds' files.
+    moved = tmp_path / "elsewhere" / "killed"
+    (moved / "confirm" / "rounds").mkdir(parents=True)
+    for name in ("spec.yaml", "confirm/plan.json", "confirm/rounds/round-0.json"):
+        (moved / name).write_bytes((exp / name).read_bytes())
+    there = on_cluster(cluster, "confirm", str(moved), cwd=tmp_path)
+    assert there.returncode == 0, there.stdout[-3000:] + there.stderr[-3000:]
 
-    again = on_cluster(cluster, "confirm", str(exp), cwd=tmp_path)
-    assert again.returncode == 0, again.stderr[-3000:]
-    confirmation = json.loads((exp / "confirm.json").read_text())
-    assert confirmation["finished"] and confirmation["episodes"] == 150
-    finals = [json.loads(p.read_text()) for p in folder.glob("*/checkpoint_*/result.json")]
-    assert len(finals) == 2  # two candidates, no baseline (the sweep has none)
-    assert all([len(r) for r in f["per_seed"]["returns"]] == [150, 150] for f in finals)
-    assert any(f["resumes"] for f in finals)  # a run continued from its checkpoint
-    done = aesweep("confirm", str(exp), cwd=tmp_path)
-    assert done.returncode == 0 and "already finished" in done.stdout
+    here = on_cluster(cluster, "confirm", str(exp), cwd=tmp_path)
+    assert here.returncode == 0, here.stdout[-3000:] + here.stderr[-3000:]
+
+    def decisions(folder: Path) -> list[tuple[Any, ...]]:
+        race = json.loads((folder / "confirm.json").read_text())
+        return [(r["run"], r["verdict"], r["deltas"], r["decision"]) for r in race["candidates"]]
+
+    calm_dir = tmp_path / "calm" / "killed"
+    assert decisions(exp) == decisions(calm_dir) == decisions(moved)
+    assert race_runs(exp) == race_runs(calm_dir) == race_runs(moved)
+    assert len(race_runs(exp)["baseline-0"]) == 3  # three rounds ran
 
 
 @pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)

@@ -1,0 +1,327 @@
+"""The race's plan and state (no Ray): candidates per scenario, fresh seeds, ties, failures,
+the code it runs under. Round records here are tiny fakes with known per-seed figures;
+tests/test_sweep.py runs real races on a real Ray cluster."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from aesweep import confirm
+from aesweep.config import ConfigError, TrialConfig
+from aesweep.fingerprint import code_fingerprint
+from aesweep.metrics import METRIC_NAMES
+from aesweep.results import SweepError, baseline_key
+from aesweep.space import SweepSpec, load_sweep_spec
+
+SPEC = """\
+name: racing
+seeds: 2
+ae: {max_steps: 50, dataset_size: 500, validation_size: 100}
+budget: {episodes: 10}
+metrics: {window: 2, eval_episodes: 1}
+space:
+  ae.latent_dim: {type: int, low: 1, high: 8}
+scenarios: [0.01, 0.05]
+confirm: {top: 2, round_seeds: 2, max_seeds: 6}
+"""
+
+
+ONE_SCENARIO = SPEC.replace("scenarios: [0.01, 0.05]", "scenarios: [0.01]")
+# Rounds of 8 up to 24: enough seeds for a clear Δ to be decided at the second look.
+DECIDABLE = ONE_SCENARIO.replace("round_seeds: 2, max_seeds: 6", "round_seeds: 8, max_seeds: 24")
+
+
+def make_spec(tmp_path: Path, text: str = SPEC) -> SweepSpec:
+    path = tmp_path / "spec.yaml"
+    path.write_text(text)
+    return load_sweep_spec(path)
+
+
+def trial(spec: SweepSpec, trial_id: str, scenario: int, auc: float, seed: int) -> dict[str, Any]:
+    sigma = spec.scenarios[scenario]
+    config = spec.scenario_trial(sigma).with_overrides({"seed": seed, "ae.latent_dim": 2})
+    return {
+        "trial_id": trial_id,
+        "scenario": scenario,
+        "obs_noise_std": sigma,
+        "params": {"ae.latent_dim": 2},
+        "trial_config": config.to_dict(),
+        "status": "TERMINATED",
+        "metrics": {"auc": auc, "episodes_to_threshold": 11, "final_return": auc},
+        "censoring": {"episodes": 10, "step_ceiling": 10_000},
+        "gain": None,
+        "duplicate_of": None,
+    }
+
+
+def summary(spec: SweepSpec) -> dict[str, Any]:
+    # Scenario 1 (σ 0.05) is the easier task here: every trial of it scores higher.
+    rows = [("a", 0, -100.0), ("b", 0, -50.0), ("c", 0, -80.0), ("d", 1, -10.0), ("e", 1, -5.0)]
+    rows = [r for r in rows if r[1] < len(spec.scenarios)]
+    return {"trials": [trial(spec, t, s, auc, seed) for seed, (t, s, auc) in enumerate(rows)]}
+
+
+def plan_for(spec: SweepSpec, code: dict[str, Any] | None = None) -> dict[str, Any]:
+    race = confirm.settings(spec, {})
+    return confirm.make_plan(spec, summary(spec), race, code or code_fingerprint())
+
+
+def fake_run(config: TrialConfig, **per_seed: list[float]) -> dict[str, Any]:
+    """A round's small result with the given per-seed metrics (others filled in)."""
+    k = config.seeds
+    episodes = config.budget.episodes
+    values: dict[str, Any] = {
+        "returns": [[0.0] * episodes] * k,
+        "episode_steps": [[100] * episodes] * k,
+        "eval_returns": [[0.0]] * k,
+    }
+    for name in METRIC_NAMES:
+        values[name] = per_seed.get(name, [episodes + 1 if "threshold" in name else 0.0] * k)
+    values["reached"] = [False] * k
+    return {
+        "arm": config.arm,
+        "seeds": config.seed_list,
+        "config": config.to_dict(),
+        "censoring": {"episodes": episodes, "step_ceiling": 10_000},
+        "per_seed": values,
+        "aggregate": {},
+        "timing": {"wall_s": 10.0},
+        "code": None,
+    }
+
+
+def test_candidates_are_the_top_of_each_scenario_on_fresh_disjoint_seeds(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    plan = plan_for(spec)
+    # The top 2 of each scenario, each against its own baseline: ranking across scenarios
+    # would pick only σ 0.05's trials (the easier task).
+    by_scenario = {c["trial_id"]: c["scenario"] for c in plan["candidates"]}
+    assert by_scenario == {"b": 0, "c": 0, "e": 1, "d": 1}
+    assert set(plan["baselines"]) == {"0", "1"}
+    assert plan["alpha_each"] == pytest.approx(0.05 / 4)
+    # Three rounds, each a fresh trial seed, none of the search's, no agent shared.
+    seeds = [r["seed"] for r in plan["rounds"]]
+    assert len(seeds) == 3 and len(set(seeds)) == 3 and not set(seeds) & set(range(5))
+    agents = [set(confirm.run_config(plan, "candidate-0", r).seed_list) for r in range(3)]
+    searched = {
+        s
+        for t in summary(spec)["trials"]
+        for s in TrialConfig.from_dict(t["trial_config"]).seed_list
+    }
+    assert all(not a & searched for a in agents)
+    assert not (agents[0] & agents[1] or agents[1] & agents[2] or agents[0] & agents[2])
+    config = confirm.run_config(plan, "baseline-1", 2)
+    assert config.arm == "baseline" and config.scenario.obs_noise_std == 0.05
+    assert (config.seed, config.seeds, config.budget.episodes) == (seeds[2], 2, 10)
+
+
+def test_a_race_needs_a_baseline(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, SPEC + "baseline: false\n")
+    with pytest.raises(ConfigError, match="baseline: is false"):
+        plan_for(spec)
+
+
+def race_rounds(
+    spec: SweepSpec, plan: dict[str, Any], metrics: dict[str, dict[str, list[float]]], count: int
+) -> list[dict[str, Any]]:
+    """``count`` rounds in which run NAME has per-seed ``metrics[NAME]`` every round."""
+    out = []
+    for r in range(count):
+        runs = {
+            name: fake_run(confirm.run_config(plan, name, r), **values)
+            for name, values in metrics.items()
+        }
+        out.append({"round": r, "seed": plan["rounds"][r]["seed"], "runs": runs, "failed": {}})
+    return out
+
+
+def test_ties_are_broken_by_the_stated_second_metric(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, ONE_SCENARIO)
+    plan = plan_for(spec)
+    assert [c["trial_id"] for c in plan["candidates"]] == ["b", "c"]
+    # The same AUC on every seed for both candidates: a tie on the race metric. Only the
+    # searched second (candidate-1, "c") reaches the threshold: it must rank first.
+    rounds = race_rounds(
+        spec,
+        plan,
+        {
+            "candidate-0": {"auc": [5.0, 5.0]},
+            "candidate-1": {"auc": [5.0, 5.0], "episodes_to_threshold": [4, 6]},
+            "baseline-0": {"auc": [5.0, 5.0]},
+        },
+        count=3,
+    )
+    state = confirm.race_state(spec, plan, rounds)
+    assert state["ranking"][2] == "episodes_to_threshold Δ mean desc"
+    assert [row["trial_id"] for row in state["candidates"]] == ["c", "b"]
+    assert state["best"]["trial_id"] == "c" and not state["best_decided"]
+
+
+def test_a_failed_candidate_is_decided_failed_and_the_race_goes_on(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, ONE_SCENARIO)
+    plan = plan_for(spec)
+    metrics = {"candidate-0": {"auc": [3.0, 4.0]}, "baseline-0": {"auc": [1.0, 2.0]}}
+    rounds = race_rounds(spec, plan, metrics, count=1)
+    rounds[0]["failed"] = {"candidate-1": "DivergenceError: non-finite TD loss"}
+    state = confirm.race_state(spec, plan, rounds)
+    row = {r["run"]: r for r in state["candidates"]}
+    assert row["candidate-1"]["verdict"] == "failed" and not row["candidate-1"]["live"]
+    assert "DivergenceError" in row["candidate-1"]["failure"]
+    assert state["live"] == ["candidate-0"] and not state["finished"]
+    assert confirm.round_runs(plan, state["live"]) == ["candidate-0", "baseline-0"]
+    # Two more rounds of candidate-0 alone end the race; the failure stays.
+    rounds += race_rounds(spec, plan, metrics, count=3)[1:]
+    for record in rounds[1:]:
+        record["runs"].pop("candidate-1", None)
+    state = confirm.race_state(spec, plan, rounds)
+    assert state["finished"] and state["live"] == []
+    assert {r["run"]: r["verdict"] for r in state["candidates"]} == {
+        "candidate-0": "undecided",  # 6 seeds cannot decide at α 0.025
+        "candidate-1": "failed",
+    }
+    assert state["candidates"][0]["seeds"] == 6 and state["candidates"][0]["deltas"] == [2.0] * 6
+    cost = state["cost"]
+    assert cost["seeds"] == 3 * 4 and cost["fixed_design_seeds"] == 3 * 6
+
+
+def test_a_min_metric_is_signed_so_that_positive_is_better(tmp_path: Path) -> None:
+    text = ONE_SCENARIO.replace(
+        "max_seeds: 6}", "max_seeds: 6, metric: episodes_to_threshold, delta: 50}"
+    )
+    spec = make_spec(tmp_path, text)
+    plan = plan_for(spec)
+    metrics = {
+        "candidate-0": {"episodes_to_threshold": [4, 6]},
+        "candidate-1": {"episodes_to_threshold": [9, 9]},
+        "baseline-0": {"episodes_to_threshold": [8, 8]},
+    }
+    state = confirm.race_state(spec, plan, race_rounds(spec, plan, metrics, count=1))
+    deltas = {r["run"]: r["deltas"] for r in state["candidates"]}
+    assert deltas == {"candidate-0": [4.0, 2.0], "candidate-1": [-1.0, -1.0]}
+
+
+def test_a_round_baseline_is_keyed_by_the_plans_code_not_todays(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    old = {**code_fingerprint(), "baseline_source_sha256": "0" * 64}
+    plan = plan_for(spec, code=old)
+    config = confirm.run_config(plan, "baseline-0", 0)
+    key = confirm.round_baseline_key(plan, "baseline-0", 0)
+    assert key != baseline_key(config)  # today's code: another key
+    assert key == baseline_key(config, confirm.baseline_code(old))
+
+
+def write_sweep(tmp_path: Path, plan: dict[str, Any]) -> Path:
+    exp = tmp_path / "res" / "racing"
+    (exp / "confirm").mkdir(parents=True)
+    (exp / "spec.yaml").write_text(SPEC)
+    (exp / "confirm" / "plan.json").write_text(json.dumps(plan))
+    return exp
+
+
+def aesweep(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-m", "aesweep.cli", *args]
+    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=120)
+
+
+def test_a_race_under_other_code_is_refused_before_ray_starts(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    other = {**code_fingerprint(), "source_sha256": "f" * 64}
+    exp = write_sweep(tmp_path, plan_for(spec, code=other))
+    proc = aesweep("confirm", str(exp), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert "ran under other code than the race" in line and "source_sha256 ffffffffffff" in line
+    assert "Ray" not in proc.stdout and not (exp / "confirm.json").exists()
+
+
+def test_other_settings_for_a_started_race_are_refused(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    exp = write_sweep(tmp_path, plan_for(spec))
+    proc = aesweep("confirm", str(exp), "--max-seeds", "8", cwd=tmp_path)
+    assert proc.returncode == 2 and "already holds a race" in proc.stderr, proc.stderr
+    bad = aesweep("confirm", str(exp), "--round-seeds", "3", "--max-seeds", "8", cwd=tmp_path)
+    assert bad.returncode == 2, bad.stderr
+    assert bad.stderr.strip() == (
+        "aesweep: error: --max-seeds: must be a multiple of round_seeds (3), got 8"
+    )
+
+
+def test_flags_resolve_over_the_spec(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    race = confirm.settings(spec, {"alpha": 0.1, "seeds": 4})
+    assert (race.round_seeds, race.max_seeds, race.rounds, race.alpha) == (4, 4, 1, 0.1)
+    assert confirm.settings(spec, {}).to_dict() == {
+        "top": 2,
+        "round_seeds": 2,
+        "max_seeds": 6,
+        "alpha": 0.05,
+        "delta": 20.0,
+        "metric": "auc",
+        "episodes": 10,
+    }
+
+
+def test_a_decided_candidate_keeps_its_verdict_when_its_baseline_fails_later(
+    tmp_path: Path,
+) -> None:
+    spec = make_spec(tmp_path, DECIDABLE)
+    plan = plan_for(spec)
+    # candidate-0 is far ahead on every seed: decided better after 16 seeds (all 16 Δ
+    # positive: a sign-flip level of 2/65536); candidate-1 is not.
+    metrics = {
+        "candidate-0": {"auc": [100.0 + k for k in range(8)]},
+        "candidate-1": {"auc": [(-1.0) ** k * 60 + k for k in range(8)]},
+        "baseline-0": {"auc": [0.0] * 8},
+    }
+    rounds = race_rounds(spec, plan, metrics, count=2)
+    state = confirm.race_state(spec, plan, rounds)
+    row = {r["run"]: r for r in state["candidates"]}
+    assert row["candidate-0"]["verdict"] == "better" and row["candidate-0"]["seeds"] == 16
+    assert state["live"] == ["candidate-1"] and state["best"]["run"] == "candidate-0"
+    # Round 3 runs candidate-1 alone, and the baseline diverges there.
+    third = race_rounds(spec, plan, metrics, count=3)[2]
+    third["runs"] = {"candidate-1": third["runs"]["candidate-1"]}
+    third["failed"] = {"baseline-0": "DivergenceError: non-finite TD loss"}
+    state = confirm.race_state(spec, plan, [*rounds, third])
+    row = {r["run"]: r for r in state["candidates"]}
+    assert row["candidate-0"]["verdict"] == "better"  # decided before the failure
+    assert row["candidate-1"]["verdict"] == "failed"
+    assert "its baseline failed" in row["candidate-1"]["failure"]
+    assert state["finished"] and state["best_decided"]
+    assert state["best"]["run"] == "candidate-0"
+
+
+def test_with_every_candidate_worse_there_is_no_best(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, DECIDABLE)
+    plan = plan_for(spec)
+    metrics = {
+        "candidate-0": {"auc": [-100.0 - k for k in range(8)]},
+        "candidate-1": {"auc": [-50.0 - k for k in range(8)]},
+        "baseline-0": {"auc": [0.0] * 8},
+    }
+    state = confirm.race_state(spec, plan, race_rounds(spec, plan, metrics, count=2))
+    assert [r["verdict"] for r in state["candidates"]] == ["worse", "worse"]
+    assert state["finished"] and state["best"] is None and not state["best_decided"]
+    assert state["verdict_counts"]["worse"] == 2
+
+
+def test_restated_flags_continue_and_a_foreign_round_file_is_refused(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path)
+    plan = plan_for(spec)
+    exp = write_sweep(tmp_path, plan)
+    code = plan["code"]
+    confirm.check_continue(exp, spec, plan, {"max_seeds": 6, "top": 2}, code)  # no change
+    with pytest.raises(SweepError, match="already holds a race"):
+        confirm.check_continue(exp, spec, plan, {"max_seeds": 8}, code)
+    record = race_rounds(spec, plan, {"candidate-0": {}, "baseline-0": {}}, count=1)[0]
+    record["seed"] += 1  # another race's round 0
+    (exp / "confirm" / "rounds").mkdir()
+    (exp / "confirm" / "rounds" / "round-0.json").write_text(json.dumps(record))
+    with pytest.raises(SweepError, match="not this race's round 0"):
+        confirm.load_rounds(exp, plan)
