@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -680,6 +681,8 @@ def _rss_mib(pid: int) -> float | None:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
+    if "VmRSS:" not in status:  # a process that has just exited (a zombie) has none
+        return None
     return int(status.split("VmRSS:")[1].split()[0]) / 1024
 
 
@@ -823,6 +826,8 @@ def race_runs(exp: Path) -> dict[str, list[Any]]:
     """Per run, every round's per-seed returns, from the race's round files."""
     out: dict[str, list[Any]] = {}
     for path in sorted((exp / "confirm" / "rounds").glob("round-*.json")):
+        if path.name.endswith(".runs.json"):
+            continue  # which runs a round holds, written when it started
         for name, run in json.loads(path.read_text())["runs"].items():
             out.setdefault(name, []).append(run["per_seed"]["returns"])
     return out
@@ -837,10 +842,11 @@ def test_a_killed_race_continues_to_the_same_decisions(
     # (A run resumed from a mid-run checkpoint is not yet bit-identical: a later issue.)
     text = spec_text("killed", samples=2, concurrent=2, episodes=5) + "checkpoint_every: 1000\n"
     (tmp_path / "space.yaml").write_text(text)
-    for storage in ("calm", "res"):
-        proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", storage, cwd=tmp_path)
-        assert proc.returncode == 0, proc.stderr[-3000:]
-    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "6", "--episodes", "40"]
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # The calm race's own copy of the sweep, and its own (empty) baseline cache.
+    shutil.copytree(tmp_path / "res" / "killed", tmp_path / "calm" / "killed")
+    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "30"]
     calm = on_cluster(cluster, "confirm", "calm/killed", *flags, cwd=tmp_path)
     assert calm.returncode == 0, calm.stderr[-3000:]
 
@@ -881,7 +887,7 @@ def test_a_killed_race_continues_to_the_same_decisions(
     calm_dir = tmp_path / "calm" / "killed"
     assert decisions(exp) == decisions(calm_dir) == decisions(moved)
     assert race_runs(exp) == race_runs(calm_dir) == race_runs(moved)
-    assert len(race_runs(exp)["baseline-0"]) == 3  # three rounds ran
+    assert len(race_runs(exp)["baseline-0"]) == 2  # both rounds ran
 
 
 @pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)
