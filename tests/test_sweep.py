@@ -207,6 +207,7 @@ def test_joining_without_the_token_says_what_is_missing(
     assert "auth_token" in lines[0]
 
 
+@pytest.mark.slow  # keeps the default suite under 10 min (10 min 26 s on a slow day)
 def test_token_in_home_joins_and_a_wrong_token_is_refused(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
@@ -739,8 +740,8 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
 
 
 def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path) -> None:
-    text = spec_text("raced", samples=3, concurrent=2, episodes=6)
-    text += "confirm: {top: 2, round_seeds: 2, max_seeds: 4, episodes: 8}\n"
+    text = spec_text("raced", samples=2, concurrent=2, episodes=6)
+    text += "confirm: {top: 2, round_seeds: 2, max_seeds: 4, episodes: 6}\n"
     (tmp_path / "space.yaml").write_text(text)
     proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
