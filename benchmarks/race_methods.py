@@ -92,7 +92,7 @@ def draws(real: np.ndarray, races: int, rng: np.random.Generator) -> dict[str, n
 def first_verdict(
     better: np.ndarray, worse: np.ndarray, equivalent: np.ndarray, round_seeds: int
 ) -> dict[str, np.ndarray]:
-    """(races, looks) booleans -> the first look's verdict (race.verdict_of's order)."""
+    """(races, looks) booleans -> the first look's verdict (better or worse before equivalent, as aesweep.race.verdicts)."""
     code = np.full(better.shape, UNDECIDED)
     code = np.where(equivalent, EQUIVALENT, code)
     code = np.where(worse, WORSE, code)
@@ -108,7 +108,7 @@ def first_verdict(
 def interval_verdict(
     lower: np.ndarray, upper: np.ndarray, round_seeds: int, delta: float
 ) -> dict[str, np.ndarray]:
-    """Verdicts from each look's sequence bounds, as race.verdict_of."""
+    """Verdicts from each look's sequence bounds, in aesweep.race.verdicts' order."""
     with np.errstate(invalid="ignore"):
         return first_verdict(lower > 0, upper < 0, (-delta < lower) & (upper < delta), round_seeds)
 
