@@ -92,7 +92,8 @@ def draws(real: np.ndarray, races: int, rng: np.random.Generator) -> dict[str, n
 def first_verdict(
     better: np.ndarray, worse: np.ndarray, equivalent: np.ndarray, round_seeds: int
 ) -> dict[str, np.ndarray]:
-    """(races, looks) booleans -> the first look's verdict (better or worse before equivalent, as aesweep.race.verdicts)."""
+    """(races, looks) booleans -> the first look's verdict (better or worse first, as
+    aesweep.race.verdicts)."""
     code = np.full(better.shape, UNDECIDED)
     code = np.where(equivalent, EQUIVALENT, code)
     code = np.where(worse, WORSE, code)
