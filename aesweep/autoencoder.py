@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from aesweep import failpoints
 from aesweep.config import JACOBIAN_CHUNK, AEConfig
 from aesweep.nets import (
     Layers,
@@ -414,6 +415,7 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
     steps = [0] * k
     running = torch.zeros(k)
     loss_and_grad = LossAndGrad(model, layers, config.batch_size, lam)
+    halfway = max(1, config.max_steps // 2)
     with flush_denormals():
         for step in range(1, config.max_steps + 1):
             idx = torch.from_numpy((batches.next() * n_train).astype(np.int64)).add_(offsets)
@@ -422,6 +424,8 @@ def pretrain(config: AEConfig, env_id: str, obs_dim: int, seeds: list[int]) -> P
             loss, grads = loss_and_grad(batch_clean, batch_noisy)
             adam.apply(grads, None if bool(active.all()) else active)
             running += loss
+            if step == halfway:
+                failpoints.hit("autoencoder", step=step)
             if step == 1:
                 for i, value in enumerate(loss.tolist()):
                     train_curve[i].append(value)

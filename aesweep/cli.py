@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any, NoReturn
 
-from aesweep import auth, lease
+from aesweep import auth, failpoints, lease
 from aesweep.config import ConfigError, TrialConfig
 from aesweep.jsonio import write_json_atomic
 from aesweep.metrics import FEW_SEEDS_NOTE, MIN_CI_SEEDS, format_stat
@@ -789,6 +789,7 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None and value < 1:
             _fail(2, f"--{flag.replace('_', '-')}: must be >= 1, got {value}")
     try:
+        failpoints.check_environment()
         code = int(args.func(args))
         sys.stdout.flush()  # a closed pipe shows here, inside the handler below
         return code
@@ -797,7 +798,7 @@ def main(argv: list[str] | None = None) -> int:
         # do, with SIGPIPE's exit status; nothing may write to the closed pipe again.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 128 + signal.SIGPIPE
-    except (ConfigError, UsageError, StoreError, lease.LeaseHeld) as err:
+    except (ConfigError, UsageError, StoreError, lease.LeaseHeld, failpoints.FailpointError) as err:
         _fail(2, str(err))
     except OSError as err:  # a full disk, an unwritable folder, a store gone: say which
         text = f"{err.strerror or err}: {err.filename}" if err.filename else str(err)

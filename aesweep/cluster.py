@@ -12,7 +12,7 @@ from typing import Any
 
 import ray
 
-from aesweep import auth
+from aesweep import auth, failpoints
 from aesweep.results import SweepError
 
 
@@ -24,16 +24,21 @@ def connect(address: str | None, dashboard_host: str = "127.0.0.1") -> dict[str,
     """
     if ray.is_initialized():
         return {"dashboard_url": None, "token": auth.token_source()}
+    # A fault test's failpoints (aesweep.failpoints) reach the run's workers with it.
+    points = failpoints.environment()
+    extra: dict[str, Any] = {"runtime_env": {"env_vars": points}} if points else {}
     if address:
-        info = _join(address)
+        info = _join(address, extra)
     else:
-        info = ray.init(include_dashboard=True, dashboard_host=dashboard_host, log_to_driver=False)
+        info = ray.init(
+            include_dashboard=True, dashboard_host=dashboard_host, log_to_driver=False, **extra
+        )
     url = info.dashboard_url
     token = auth.token_source() if os.environ.get(auth.MODE_VAR) == "token" else None
     return {"dashboard_url": f"http://{url}" if url else None, "token": token}
 
 
-def _join(address: str) -> Any:
+def _join(address: str, extra: dict[str, Any]) -> Any:
     """``ray.init(address)`` with Ray's retry chatter held back; auth failures in one line.
 
     A client without the cluster's token retries for about 20 s, printing a warning a
@@ -46,7 +51,7 @@ def _join(address: str) -> Any:
     with tempfile.TemporaryFile() as held:
         os.dup2(held.fileno(), 2)
         try:
-            info = ray.init(address=address, log_to_driver=False)
+            info = ray.init(address=address, log_to_driver=False, **extra)
             error: BaseException | None = None
         except Exception as exc:  # Ray raises ConnectionError, RuntimeError or its own
             error = exc

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from aesweep import failpoints
 from aesweep.config import MAX_SEED, ConfigError, TrialConfig
 from aesweep.jsonio import json_safe, write_json_atomic
 from aesweep.metrics import METRIC_NAMES, compare_results
@@ -500,9 +501,17 @@ def save_finished_runs(
     for name, result in results.items():
         if not (folder / f"{name}.json").exists():
             write_json_atomic(folder / f"{name}.json", small_result(result))
+            _kept(exp_dir, round_index)
     for name, reason in failed.items():
         if not (folder / f"{name}.failed.json").exists():
             write_json_atomic(folder / f"{name}.failed.json", {"reason": reason})
+            _kept(exp_dir, round_index)
+
+
+def _kept(exp_dir: AnyPath, round_index: int) -> None:
+    if failpoints.armed("race-run-kept"):  # (its context lists the folder)
+        kept = sum(len(names) for names in saved_runs_names(exp_dir, round_index))
+        failpoints.hit("race-run-kept", round=round_index + 1, kept=kept)
 
 
 def saved_runs_names(exp_dir: AnyPath, round_index: int) -> tuple[set[str], set[str]]:

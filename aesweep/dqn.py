@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from aesweep import failpoints
 from aesweep.config import TrialConfig
 from aesweep.env import make_envs
 from aesweep.fingerprint import cpu_capability
@@ -263,6 +264,8 @@ def train_dqn(
         )
     start = time.perf_counter()
     checkpoint_due = False
+    checkpoints = 0  # made by this run (a failpoint's context)
+    resumed = int(resume is not None)
 
     def learn() -> None:
         # A minibatch per agent from its own rows; then the TD step (aesweep.learner):
@@ -343,6 +346,10 @@ def train_dqn(
             if on_checkpoint is not None and checkpoint_every and done >= next_checkpoint:
                 checkpoint_due = bool(active)
                 next_checkpoint = done - done % checkpoint_every + checkpoint_every
+            elif active:  # between two checkpoints, the agents still running mid-episode
+                failpoints.hit(
+                    "mid-episode", episodes=done, checkpoints=checkpoints, resumed=resumed
+                )
 
         # An env-step cap ends every active agent at once (they are in lockstep); the
         # unfinished episodes are dropped, so every logged episode is complete.
@@ -359,6 +366,7 @@ def train_dqn(
             assert on_checkpoint is not None
             on_checkpoint(snapshot(), snapshot_progress)
             checkpoint_due = False
+            checkpoints += 1
     wall_s = time.perf_counter() - start
 
     if on_phase is not None:
@@ -408,6 +416,8 @@ def evaluate_greedy(config: TrialConfig, q_layers: Layers, augment: _Augment) ->
                 active.remove(k)
             else:
                 resets.append(k)
+        if ended:
+            failpoints.hit("evaluation", episodes=min(len(r) for r in returns))
         restarted = envs.reset(resets) if resets else None
         if restarted is not None:
             obs[resets] = restarted

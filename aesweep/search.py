@@ -19,6 +19,7 @@ import optuna
 from ray.tune.search import Searcher
 from ray.tune.search.optuna import OptunaSearch
 
+from aesweep import failpoints
 from aesweep.results import BASELINE_PARAM, JOURNAL_FILE, SweepError
 from aesweep.space import ParamSpec, SweepSpec
 from aesweep.store import AnyPath, StorePath, local_mirror
@@ -182,6 +183,11 @@ class OptunaSearcher(OptunaSearch):
         if self.journal_home is not None and isinstance(suggestion, dict):
             push_journal(self.journal_home)
         return suggestion
+
+    def save_to_dir(self, checkpoint_dir: str, session_str: str = "default") -> None:
+        # Tune has just written its trials' state; the searcher's comes now.
+        failpoints.hit("driver-between-saves", completed=len(self._completed_trials))
+        super().save_to_dir(checkpoint_dir, session_str)
 
     def restore(self, checkpoint_path: str) -> None:
         super().restore(checkpoint_path)

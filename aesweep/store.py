@@ -24,6 +24,8 @@ from typing import Any
 
 import pyarrow.fs
 
+from aesweep import failpoints
+
 # Schemes that work end to end (tested against a real S3 server); others are refused.
 SUPPORTED_SCHEMES = ("s3",)
 
@@ -338,6 +340,7 @@ class StorePath:
             with self.fs.open_output_stream(self.path) as f:
                 f.write(data)
 
+        failpoints.hit("store-upload", path=str(self))
         self._patiently(write)
 
     def write_text(self, text: str, encoding: str = "utf-8") -> None:

@@ -29,7 +29,7 @@ from ray import tune
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 from ray.tune.search import ConcurrencyLimiter, Searcher
 
-from aesweep import confirm
+from aesweep import confirm, failpoints
 from aesweep.fingerprint import code_fingerprint, cpu_capability
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
@@ -493,6 +493,7 @@ def run_confirm(
         state = confirm.race_state(spec, plan, rounds)
         write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)
         say(_round_line(state))
+        failpoints.hit("race-between-rounds", round=len(rounds))
     return write_outputs(exp_dir)
 
 

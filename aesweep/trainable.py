@@ -18,6 +18,7 @@ import ray
 import torch
 from ray import tune
 
+from aesweep import failpoints
 from aesweep.config import TrialConfig
 from aesweep.confirm import FAILED_FILE
 from aesweep.dqn import DivergenceError, Progress
@@ -277,6 +278,7 @@ def run_reported(
             torch.save(state, os.path.join(tmp, STATE_FILE))
             metrics = {**running_metrics(p, config, done), **identity}
             report(metrics, tune.Checkpoint.from_directory(tmp))
+        failpoints.hit("after-checkpoint", episodes=done)
 
     def on_phase(name: str) -> None:  # for `aesweep status`: what the trial is doing now
         trial_files.write(PHASE_FILE, json.dumps({"phase": name, "at": time.time(), **identity}))

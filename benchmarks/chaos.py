@@ -47,6 +47,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from aesweep import failpoints  # noqa: E402
 from aesweep.fingerprint import result_digest  # noqa: E402
 from aesweep.store import AnyPath, StorePath, location  # noqa: E402
 from tests.ray_cluster import LocalCluster  # noqa: E402
@@ -66,6 +67,7 @@ checkpoint_every: 10
 max_failures: 100
 """
 KINDS = ("worker", "raylet", "driver", "head")
+HELD_AT = ("mid-episode", "after-checkpoint")  # where --at-points holds a worker to kill
 
 
 @dataclass
@@ -81,6 +83,7 @@ class Chaos:
     kills: list[dict[str, Any]] = field(default_factory=list)
     anomalies: list[str] = field(default_factory=list)
     drivers: int = 0
+    points_env: dict[str, str] = field(default_factory=dict)
 
     def start_cluster(self) -> None:
         ray_tmp = Path("/tmp") / f"aesweep-chaos-{os.getpid()}-{len(self.clusters)}"
@@ -91,6 +94,7 @@ class Chaos:
         self.clusters.append(cluster)
 
     def start_driver(self, command: str) -> None:
+        """A driver; in failpoint mode its env switches the points on for its workers."""
         assert self.cluster is not None
         args = ["run", "space.yaml", "--storage-path", self.url]
         if command == "resume":
@@ -100,7 +104,7 @@ class Chaos:
         self.driver = subprocess.Popen(
             [sys.executable, "-m", "aesweep.cli", *args, "--address", self.cluster.address],
             cwd=self.workdir,
-            env={**self.cluster.client_env},
+            env={**self.cluster.client_env, **self.points_env},
             stdout=log,
             stderr=subprocess.STDOUT,
         )
@@ -166,17 +170,30 @@ def run_chaos(
     seed: int,
     s3_proc: subprocess.Popen[bytes] | None,
     max_kills: int | None = None,
+    at_points: bool = False,
 ) -> tuple[Chaos, float]:
+    """The monkey. ``at_points``: each kill comes while a trial's worker is held at a
+    failpoint (mid-episode or just after a checkpoint), not after ``every`` seconds, so
+    every kill lands whatever the host's speed and the sweep cannot end before
+    ``max_kills`` (which at_points needs); the held workers that survive a kill go on."""
     rng = random.Random(seed)
     kinds = KINDS + (("outage",) if s3_proc is not None else ())
     chaos = Chaos(workdir, url, env)
+    points = workdir / "points"
+    if at_points:
+        assert max_kills is not None, "at failpoints, the monkey stops after max_kills"
+        chaos.points_env = {
+            failpoints.SPEC_VAR: ";".join(f"{p}=pause" for p in HELD_AT),
+            failpoints.DIR_VAR: str(points),
+        }
     chaos.start_cluster()
     chaos.start_driver("run")
     start = time.time()
     exp = exp_dir(url)
     while True:
         wait_until = time.time() + rng.uniform(*every)
-        while time.time() < wait_until:
+        hold = None
+        while (hold is None) if at_points else (time.time() < wait_until):
             assert chaos.driver is not None
             code = chaos.driver.poll()
             if code is not None:
@@ -184,15 +201,26 @@ def run_chaos(
                     return chaos, time.time() - start
                 chaos.anomalies.append(f"a driver exited with {code} on its own; resumed")
                 chaos.start_driver("resume")
-            time.sleep(0.5)
+            if at_points and len(chaos.kills) < (max_kills or 0):
+                hold = next(iter(failpoints.held(points)), None)
+            elif at_points:  # enough: the points off, any worker held since on its way
+                for name in HELD_AT:
+                    failpoints.switch_off(points, name)
+                for held in failpoints.held(points):
+                    failpoints.release(held)
+            time.sleep(failpoints.POLL_S if at_points else 0.5)
         if max_kills is not None and len(chaos.kills) >= max_kills:
-            continue  # enough: let the sweep finish calmly
+            continue  # let the sweep finish calmly
         counts = Counter(k["kind"] for k in chaos.kills)
         behind = [k for k in kinds if counts[k] < min_each]
         kind = rng.choice(behind or list(kinds))
         at = round(time.time() - start, 1)
         assert chaos.cluster is not None and chaos.driver is not None
-        if kind == "worker":
+        if hold is not None and kind == "worker":
+            with contextlib.suppress(OSError):
+                os.kill(hold.pid, signal.SIGKILL)
+            chaos.kills.append({"at_s": at, "kind": kind, "pid": hold.pid, "point": hold.point})
+        elif kind == "worker":
             # Between trials (or while a resumed driver starts them) there is no worker to
             # kill: wait for one rather than give up the tick, or a fast machine's sweep
             # can end before every kind had its turn.
@@ -239,6 +267,10 @@ def run_chaos(
             finally:
                 s3_proc.send_signal(signal.SIGCONT)
             chaos.kills.append({"at_s": at, "kind": kind, "frozen_s": frozen_s})
+        if hold is not None:
+            chaos.kills[-1]["held_at"] = hold.point
+            for held in failpoints.held(points):  # those the kill spared go on
+                failpoints.release(held)
         print(f"chaos: {at:7.1f} s  {kind}", flush=True)
 
 
@@ -318,11 +350,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-each", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-kills", type=int, help="stop the monkey after this many")
+    parser.add_argument(
+        "--at-points",
+        action="store_true",
+        help="kill while a worker is held at a failpoint, not every --every seconds",
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     every = (args.every[0], args.every[1])
     result = chaos_run(
-        args.storage, args.trials, args.episodes, every, args.min_each, args.seed, args.max_kills
+        args.storage,
+        args.trials,
+        args.episodes,
+        every,
+        args.min_each,
+        args.seed,
+        args.max_kills,
+        args.at_points,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "chaos.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -338,10 +382,12 @@ def chaos_run(
     min_each: int,
     seed: int,
     max_kills: int | None = None,
+    at_points: bool = False,
 ) -> dict[str, Any]:
     """One calm run and one chaos run of the same sweep; the findings as data.
 
-    ``max_kills``: the monkey stops after that many (None: it goes on to the end)."""
+    ``max_kills``: the monkey stops after that many (None: it goes on to the end).
+    ``at_points``: see :func:`run_chaos`."""
     from tests.test_store import BUCKET, S3Server
 
     with tempfile.TemporaryDirectory(prefix="aesweep-chaos-") as tmp:
@@ -375,6 +421,7 @@ def chaos_run(
                 seed,
                 s3.proc if s3 else None,
                 max_kills,
+                at_points,
             )
             findings = check(chaos, calm, urls["chaos"], trials, episodes)
             logs = sorted((root / "chaos").glob("driver-*.log"))
@@ -407,6 +454,7 @@ def chaos_run(
             "every_s": list(every),
             "min_each": min_each,
             "max_kills": max_kills,
+            "at_points": at_points,
             "seed": seed,
         },
     }

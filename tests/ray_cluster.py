@@ -12,6 +12,14 @@ import sys
 import time
 from pathlib import Path
 
+
+def episodes(n: int) -> int:
+    """A fault test's budget of ``n`` episodes, scaled by AESWEEP_TEST_EPISODE_SCALE (to
+    show a test holds when its trials end sooner, as on a faster host; default 1)."""
+    scale = float(os.environ.get("AESWEEP_TEST_EPISODE_SCALE", "1"))
+    return max(3, round(n * scale))
+
+
 # The smallest real sweep: one trial of one seed, 3 episodes (format with name=...).
 TINY_FIXED = """\
 name: {name}

@@ -7,13 +7,23 @@ from __future__ import annotations
 import pytest
 
 from benchmarks.chaos import chaos_run
+from tests.ray_cluster import episodes
 
 
 @pytest.mark.slow
 def test_a_short_chaos_run_changes_no_number() -> None:
+    # Each kill while a worker is held at a failpoint: none can miss, however fast the host.
     found = chaos_run(
-        "local", trials=6, episodes=60, every=(5.0, 8.0), min_each=1, seed=1, max_kills=4
+        "local",
+        trials=6,
+        episodes=episodes(60),
+        every=(0, 0),
+        min_each=1,
+        seed=1,
+        max_kills=4,
+        at_points=True,
     )
     assert found["failures"] == [], found
     assert found["configs_equal"] and found["results_equal"]
-    assert found["kills"].keys() >= {"worker", "raylet", "driver", "head"}, found["kills"]
+    assert found["kills"] == {"worker": 1, "raylet": 1, "driver": 1, "head": 1}, found["kills"]
+    assert all(kill["held_at"] for kill in found["kill_log"]), found["kill_log"]

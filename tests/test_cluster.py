@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.ray_cluster import LocalCluster
+from aesweep import failpoints
+from tests.ray_cluster import LocalCluster, episodes
 
 SPEC = """\
 name: {name}
@@ -39,7 +40,10 @@ def two_nodes() -> Iterator[tuple[LocalCluster, int]]:
         cluster.stop()
 
 
-def run_sweep(cluster: LocalCluster, tmp_path: Path, name: str, episodes: int) -> subprocess.Popen:
+def run_sweep(
+    cluster: LocalCluster, tmp_path: Path, name: str, episodes: int, points: str = ""
+) -> subprocess.Popen:
+    """The sweep, its failpoints ``points`` switched on (their files in tmp_path/points)."""
     (tmp_path / f"{name}.yaml").write_text(SPEC.format(name=name, episodes=episodes))
     cmd = [
         sys.executable,
@@ -52,8 +56,11 @@ def run_sweep(cluster: LocalCluster, tmp_path: Path, name: str, episodes: int) -
         "--address",
         cluster.address,
     ]
+    env = {**cluster.client_env}
+    if points:
+        env |= {failpoints.SPEC_VAR: points, failpoints.DIR_VAR: str(tmp_path / "points")}
     return subprocess.Popen(
-        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
 
 
@@ -73,15 +80,21 @@ def test_killed_worker_node_loses_nothing(
     two_nodes: tuple[LocalCluster, int], tmp_path: Path
 ) -> None:
     cluster, worker = two_nodes
-    proc = run_sweep(cluster, tmp_path, "nodekill", episodes=80)
+    budget = episodes(80)
+    proc = run_sweep(
+        cluster, tmp_path, "nodekill", episodes=budget, points="after-checkpoint=pause"
+    )
     exp = tmp_path / "res" / "nodekill" / "scenario-0"
-    deadline = time.time() + 300
-    while time.time() < deadline:
-        assert proc.poll() is None, "the sweep ended before the node was killed"
-        if len(list(exp.glob("*/checkpoint_*/state.pt"))) >= 2:
-            break
-        time.sleep(0.1)
+    points = tmp_path / "points"
+    # Both trials held just after a checkpoint (one on each node): under way when the
+    # worker node dies, whatever the host's speed.
+    while len({hold.pid for hold in failpoints.held(points, "after-checkpoint")}) < 2:
+        assert proc.poll() is None, "the sweep ended before both trials were held"
+        time.sleep(failpoints.POLL_S)
+    failpoints.switch_off(points, "after-checkpoint")
     assert cluster.kill_worker(worker) > 0
+    for hold in failpoints.held(points):  # the head's trial goes on
+        failpoints.release(hold)
     out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 0, out.decode()[-3000:]
     summary = json.loads((tmp_path / "res" / "nodekill" / "summary.json").read_text())
@@ -90,6 +103,6 @@ def test_killed_worker_node_loses_nothing(
         assert trial["finished_budget"]
         (final,) = sorted(exp.glob(f"*_{trial['trial_id']}_*/checkpoint_*/result.json"))[-1:]
         result = json.loads(final.read_text())
-        assert [len(r) for r in result["per_seed"]["returns"]] == [80, 80]  # nothing lost
+        assert [len(r) for r in result["per_seed"]["returns"]] == [budget] * 2  # nothing lost
     # The trial from the dead node finished on the head.
     assert len({t["node_id"] for t in summary["trials"]}) == 1

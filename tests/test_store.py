@@ -23,7 +23,7 @@ import optuna
 import pytest
 import yaml
 
-from aesweep import store
+from aesweep import failpoints, store
 from aesweep.jsonio import write_json_atomic
 from aesweep.results import BaselineCache
 from tests.ray_cluster import LocalCluster, free_port
@@ -161,6 +161,39 @@ def test_a_failed_output_uploads_nothing(s3: S3Server) -> None:
     assert s3.list_keys("half/") == ["half/report/a.png", "half/report/report.md"]
 
 
+UPLOAD = """
+import sys
+from aesweep import store
+with store.local_folder(store.location(sys.argv[1], "--out")) as folder:
+    (folder / "a.png").write_bytes(sys.argv[2].encode())
+    (folder / "report.md").write_text(sys.argv[2])
+"""
+
+
+def test_a_report_killed_mid_upload_shows_no_report_without_its_plots(
+    s3: S3Server, tmp_path: Path
+) -> None:
+    """Killed held at the upload of report.md (the last file), the new plot is there and
+    the old report.md whole: a reader of a report.md finds plots at least as new."""
+    url = f"s3://{BUCKET}/killed-report"
+    first = subprocess.run([sys.executable, "-c", UPLOAD, url, "v1"], env=dict(os.environ))
+    assert first.returncode == 0
+    points = tmp_path / "points"
+    env = {**os.environ, failpoints.SPEC_VAR: "store-upload=pause"}
+    env[failpoints.DIR_VAR] = str(points)
+    proc = subprocess.Popen([sys.executable, "-c", UPLOAD, url, "v2"], env=env)
+    hold = failpoints.wait_held(
+        points,
+        "store-upload",
+        lambda: proc.poll() is None,
+        lambda hold: hold.context["path"].endswith("/report.md"),
+    )
+    os.kill(hold.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert s3.read("killed-report/a.png") == b"v2"
+    assert s3.read("killed-report/report.md") == b"v1"
+
+
 def test_a_frozen_store_is_waited_for_and_a_definite_answer_is_not(
     s3: S3Server, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -286,11 +319,15 @@ def driver_env(cluster: LocalCluster, machine: Path) -> dict[str, str]:
     return {**cluster.client_env, "TMPDIR": str(machine)}
 
 
-def start_driver(cluster: LocalCluster, cwd: Path, url: str) -> subprocess.Popen[bytes]:
-    """``aesweep run space.yaml --storage-path URL`` on the cluster from machine-a, to kill."""
+def start_driver(
+    cluster: LocalCluster, cwd: Path, url: str, points: str
+) -> subprocess.Popen[bytes]:
+    """``aesweep run space.yaml --storage-path URL`` on the cluster from machine-a, to kill
+    where the failpoints ``points`` hold it or its workers (their files in cwd/points)."""
     cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", url]
     cmd += ["--address", cluster.address]
     env = driver_env(cluster, cwd / "machine-a")
+    env |= {failpoints.SPEC_VAR: points, failpoints.DIR_VAR: str(cwd / "points")}
     out = subprocess.DEVNULL
     return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=out, stderr=out)
 
@@ -397,18 +434,16 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
 ) -> None:
     (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
     url = f"s3://{BUCKET}/kill"
-    proc = start_driver(cluster, tmp_path, url)
+    # Killed between Tune's save of its trials and the searcher's, two trials told.
+    proc = start_driver(cluster, tmp_path, url, "driver-between-saves=pause@completed>=2")
+    failpoints.wait_held(tmp_path / "points", "driver-between-saves", lambda: proc.poll() is None)
 
     def finished() -> list[str]:
         keys = s3.list_keys("kill/crash/scenario-0/")
         return [k for k in keys if "/checkpoint_" in k and k.endswith("/result.json")]
 
-    deadline = time.time() + 400
-    while time.time() < deadline and len(finished()) < 2:
-        assert proc.poll() is None, "the sweep ended before it was killed"
-        time.sleep(0.5)
     done = {k: s3.read(k) for k in finished()}
-    assert len(done) >= 2
+    assert 2 <= len(done) <= 3  # (a third may have finished while the driver was held)
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
     # Resume from another machine: machine-a's disk (its local journal) is gone.
@@ -439,13 +474,10 @@ def test_driver_killed_while_the_baseline_holds_the_others_then_resumed(
     text += "checkpoint_every: 5\n"  # the baseline's first checkpoint: 25 episodes early
     (tmp_path / "space.yaml").write_text(text)
     url = f"s3://{BUCKET}/hold"
-    proc = start_driver(cluster, tmp_path, url)
-    deadline = time.time() + 300
-    while time.time() < deadline and not any(
-        "/checkpoint_" in k for k in s3.list_keys("hold/hold/scenario-0/")
-    ):
-        assert proc.poll() is None, "the sweep ended before it was killed"
-        time.sleep(0.2)
+    # The baseline's worker held just after its first checkpoint: the baseline under way.
+    proc = start_driver(cluster, tmp_path, url, "after-checkpoint=pause")
+    failpoints.wait_held(tmp_path / "points", "after-checkpoint", lambda: proc.poll() is None)
+    assert any("/checkpoint_" in k for k in s3.list_keys("hold/hold/scenario-0/"))
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=60)
     study = downloaded_study(s3, "hold/hold/optuna.journal", "hold.scenario-0", tmp_path)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import os
@@ -21,11 +20,12 @@ import optuna
 import pytest
 import yaml
 
-from aesweep import confirm
+from aesweep import confirm, failpoints
 from aesweep.config import TrialConfig
 from aesweep.fingerprint import code_fingerprint, result_digest
 from aesweep.results import load_experiment_spec, summarize
 from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
+from tests.ray_cluster import episodes as scaled_episodes
 
 TINY_SWEEP = """\
 name: {name}
@@ -45,7 +45,11 @@ def spec_text(
     name: str, samples: int = 3, concurrent: int = 2, episodes: int = 10, sampler: str = "tpe"
 ) -> str:
     return TINY_SWEEP.format(
-        name=name, samples=samples, concurrent=concurrent, episodes=episodes, sampler=sampler
+        name=name,
+        samples=samples,
+        concurrent=concurrent,
+        episodes=scaled_episodes(episodes),
+        sampler=sampler,
     )
 
 
@@ -267,22 +271,33 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
         "--address",
         cluster.address,
     ]
+    points = tmp_path / "points"
+    env = {
+        **cluster.client_env,
+        failpoints.SPEC_VAR: "mid-episode=pause",
+        failpoints.DIR_VAR: str(points),
+    }
     proc = subprocess.Popen(
-        cmd, cwd=tmp_path, env=cluster.client_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
     exp = tmp_path / "res" / "resumable" / "scenario-0"
-    deadline = time.time() + 300
-    while time.time() < deadline and not _finished_search_trials(exp):
-        assert proc.poll() is None, "the sweep ended before it was interrupted"
-        time.sleep(0.5)
+    # Interrupted while the second or third trial is held mid-episode (one at a time):
+    # one finished, and the sweep cannot end before the interrupt.
+    hold = failpoints.wait_held(
+        points,
+        "mid-episode",
+        lambda: proc.poll() is None,
+        lambda hold: 1 <= len(_finished_search_trials(exp)) <= 2,
+    )
     first_done = _finished_search_trials(exp)
-    assert first_done, "no trial finished in time"
     # status reads the folder while the sweep runs.
     live = aesweep("status", "res/resumable", cwd=tmp_path)
     assert live.returncode == 0 and "TERMINATED" in live.stdout
     finished_dir = first_done[0].parent.parent
     stamp = first_done[0].stat().st_mtime
     proc.send_signal(signal.SIGINT)  # what Ctrl-C does
+    failpoints.switch_off(points, "mid-episode")  # nothing holds up Tune's stop
+    failpoints.release(hold)
     out, _ = proc.communicate(timeout=120)
     assert not (tmp_path / "res" / "resumable" / "summary.json").exists()
     # aesweep's own way to continue, not Tune's Tuner.restore hint.
@@ -445,80 +460,84 @@ report_every: 4
     assert states == {1e30: optuna.trial.TrialState.FAIL, 0.0005: optuna.trial.TrialState.COMPLETE}
 
 
-KILL_POINTS = ("autoencoder", "just after a checkpoint", "mid-episode", "evaluation")
+KILL_POINTS = ("autoencoder", "after-checkpoint", "mid-episode", "evaluation")
+
+
+def wait_tune_registered(exp: Path, alive: Any) -> None:
+    """While the trial's worker is held, wait until Tune's saved experiment state names
+    its trial's newest checkpoint: Tune registered it, so the retry resumes from it.
+    (A state the driver reaches, whatever the host's speed.)"""
+    trial = next(d for d in exp.glob("train_trial_*") if (d / "phase.json").exists())
+    newest = max(p.parent.name for p in trial.glob("checkpoint_*/state.pt"))
+    # Tune keeps its checkpoint manager there cloudpickled, as hex.
+    needle = newest.encode().hex()
+    while not any(needle in p.read_text() for p in exp.glob("experiment_state-*.json")):
+        assert alive(), f"the sweep ended before Tune registered {newest}"
+        time.sleep(failpoints.POLL_S)
 
 
 def test_a_trial_killed_at_every_kind_of_moment_gives_the_calm_runs_numbers(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
-    """One trial's worker SIGKILLed four times: during AE pretraining, just after a
-    checkpoint, mid-episode (after a resumed worker's own checkpoint) and during evaluation. Each
-    retry resumes from the latest checkpoint; the result equals a calm run's bit for bit."""
-    text = """\
+    """One trial's worker SIGKILLed four times, each while it is held at a failpoint:
+    during AE pretraining, just after a checkpoint, mid-episode after a resumed worker's
+    own checkpoint, and during evaluation. Each retry resumes from the latest checkpoint;
+    the result equals a calm run's bit for bit."""
+    # Checkpoints every sixth of the budget, so each point comes whatever the budget (at
+    # AESWEEP_TEST_EPISODE_SCALE=0.34, 20 episodes, as a faster host's trial ends sooner).
+    episodes = scaled_episodes(60)
+    every = max(2, episodes // 6)
+    text = f"""\
 name: killed
 seeds: 2
-ae: {max_steps: 1500, dataset_size: 2000, validation_size: 200}
-budget: {episodes: 60}
-metrics: {window: 5, eval_episodes: 30}
+ae: {{max_steps: 1500, dataset_size: 2000, validation_size: 200}}
+budget: {{episodes: {episodes}}}
+metrics: {{window: 5, eval_episodes: 30}}
 space:
-  ae.latent_dim: {type: grid, values: [3]}
+  ae.latent_dim: {{type: grid, values: [3]}}
 baseline: false
-report_every: 5
-checkpoint_every: 10
+report_every: 1
+checkpoint_every: {every}
 max_failures: 6
 """
     (tmp_path / "killed.yaml").write_text(text)
+    points = tmp_path / "points"
+    # mid-episode only after the worker made a checkpoint itself: one resumed, at the
+    # after-checkpoint kill, that checkpointed again (a resume from a resumed run's state).
+    spec = ";".join(
+        (
+            "autoencoder=pause",
+            "after-checkpoint=pause",
+            "mid-episode=pause@checkpoints>=1,resumed>=1",
+            "evaluation=pause",
+        )
+    )
+    env = {
+        **cluster.client_env,
+        failpoints.SPEC_VAR: spec,
+        failpoints.DIR_VAR: str(points),
+    }
     cmd = [sys.executable, "-m", "aesweep.cli", "run", "killed.yaml", "--storage-path", "res"]
     proc = subprocess.Popen(
         [*cmd, "--address", cluster.address],
         cwd=tmp_path,
-        env=cluster.client_env,
+        env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
     )
     exp = tmp_path / "res" / "killed" / "scenario-0"
 
-    def phase() -> dict[str, Any]:
-        try:
-            return dict(json.loads(next(exp.glob("*/phase.json")).read_text()))
-        except (StopIteration, OSError, json.JSONDecodeError):
-            return {}
-
-    def checkpoint_times() -> list[float]:
-        times = []
-        for state in exp.glob("*/checkpoint_*/state.pt"):
-            with contextlib.suppress(OSError):  # Tune deletes old checkpoints
-                times.append(state.stat().st_mtime)
-        return times
+    def alive() -> bool:
+        return proc.poll() is None
 
     killed: list[int] = []
-    deadline = time.time() + 400
     for point in KILL_POINTS:
-        checkpoints = set(exp.glob("*/checkpoint_*/state.pt"))
-        pid = None
-        while pid is None:
-            assert time.time() < deadline, f"no {point} in time; killed {killed}"
-            assert proc.poll() is None, f"the sweep ended before the {point} kill"
-            time.sleep(0.01)
-            now = phase()
-            if now.get("pid") in killed or now.get("pid") is None:
-                continue  # the worker just killed, or none yet
-            if point == "autoencoder" and now["phase"] == "autoencoder":
-                pid = now["pid"]
-            elif point == "just after a checkpoint" and now["phase"] == "dqn":
-                if set(exp.glob("*/checkpoint_*/state.pt")) - checkpoints:
-                    pid = now["pid"]
-            elif point == "mid-episode" and now["phase"] == "dqn":
-                # Half a second after this worker's first checkpoint (time for Tune to
-                # register it): between two checkpoints, agents mid-episode. (Tune's
-                # result.json lags the worker, so its episodes cannot tell.)
-                made = [t for t in checkpoint_times() if t > now["at"]]
-                if made and min(made) < time.time() - 0.5:
-                    pid = now["pid"]
-            elif point == "evaluation" and now["phase"] == "evaluation":
-                pid = now["pid"]
-        os.kill(pid, signal.SIGKILL)
-        killed.append(pid)
+        hold = failpoints.wait_held(points, point, alive)
+        if point != "autoencoder":  # (before its first checkpoint)
+            wait_tune_registered(exp, alive)
+        failpoints.switch_off(points, point)  # the retries pass it
+        os.kill(hold.pid, signal.SIGKILL)
+        killed.append(hold.pid)
     out, _ = proc.communicate(timeout=400)
     assert proc.returncode == 0, out.decode()[-3000:]
     # Tune's table heads the retried trial "errored": aesweep says how it ended.
@@ -531,10 +550,12 @@ max_failures: 6
     assert trial["status"] == "TERMINATED" and trial["finished_budget"]
     assert trial["pid"] not in killed  # it finished in a new worker
     final = json.loads(sorted(exp.glob("*/checkpoint_*/result.json"))[-1].read_text())
-    # Every resume from a checkpoint was exact (the AE kill had none to resume from; one
-    # just after a checkpoint may come before Tune registered it). The mid-episode and the
-    # evaluation kills resumed from checkpoints the final one came after.
-    assert len(final["resumes"]) >= 2 and all(r["exact"] for r in final["resumes"])
+    # The AE kill had no checkpoint to resume from; each later kill resumed from the
+    # checkpoint Tune had registered: the first, the resumed worker's own (the second),
+    # and the last before the evaluation. Every resume was exact.
+    last = (episodes - 1) // every * every
+    assert [min(r["episodes"]) for r in final["resumes"]] == [every, 2 * every, last]
+    assert all(r["exact"] for r in final["resumes"])
     assert all(sum(r["dropped_steps"]) == 0 for r in final["resumes"])
 
     # The calm run: the same config as `aesweep trial` runs it, never interrupted.
@@ -548,21 +569,12 @@ max_failures: 6
     assert final["timing"]["env_steps"] == calm_result["timing"]["env_steps"]
 
 
-def _first_report(path: Path) -> dict[str, Any] | None:
-    """A trial's first report to Tune, or None while its line is still being written."""
+def _phase(trial: Path) -> dict[str, Any]:
+    """What a trial's worker said it is doing (phase.json), or {} while there is none."""
     try:
-        return dict(json.loads(path.read_text().splitlines()[0]))
-    except (OSError, IndexError, json.JSONDecodeError):
-        return None
-
-
-def _alive(pid: int) -> bool:
-    """Running, not a zombie waiting for its parent."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+        return dict(json.loads((trial / "phase.json").read_text()))
+    except (OSError, ValueError):
+        return {}
 
 
 def _available_bytes() -> int:
@@ -596,7 +608,7 @@ def test_worker_killed_by_rays_memory_monitor_is_restored(tmp_path: Path) -> Non
 name: oom
 seeds: 2
 ae: {max_steps: 100, dataset_size: 1000, validation_size: 200}
-budget: {episodes: 300}  # long enough not to finish before the kill
+budget: {episodes: EPISODES}  # held after its first checkpoint until the kill
 metrics: {window: 5, eval_episodes: 1}
 space:
   ae.latent_dim: {type: grid, values: [3]}
@@ -604,25 +616,27 @@ baseline: false
 report_every: 5
 checkpoint_every: 10
 """
-        (tmp_path / "oom.yaml").write_text(text)
+        (tmp_path / "oom.yaml").write_text(text.replace("EPISODES", str(scaled_episodes(300))))
         log = tmp_path / "driver.log"
         cmd = [sys.executable, "-m", "aesweep.cli", "run", "oom.yaml", "--storage-path", "res"]
         cmd += ["--address", cluster.address]
+        points = tmp_path / "points"
+        env = {
+            **cluster.client_env,
+            failpoints.SPEC_VAR: "after-checkpoint=pause",
+            failpoints.DIR_VAR: str(points),
+        }
         with log.open("wb") as out:
             proc = subprocess.Popen(
-                cmd, cwd=tmp_path, env=cluster.client_env, stdout=out, stderr=subprocess.STDOUT
+                cmd, cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT
             )
         exp = tmp_path / "res" / "oom" / "scenario-0"
+        # The trial held just after its first checkpoint: alive, with its memory, until
+        # the monitor kills it; its retry passes the point.
+        hold = failpoints.wait_held(points, "after-checkpoint", lambda: proc.poll() is None)
+        failpoints.switch_off(points, "after-checkpoint")
+        pid = hold.pid
         deadline = time.time() + 300
-        pid = None
-        while time.time() < deadline and pid is None:
-            assert proc.poll() is None, log.read_text()[-3000:]
-            time.sleep(0.05)
-            results = [r for r in exp.glob("*/result.json") if r.read_text().strip()]
-            if results and list(exp.glob("*/checkpoint_*/state.pt")):
-                first = _first_report(results[0])
-                pid = first["pid"] if first else None
-        assert pid is not None, "no checkpoint in time"
         # Take memory in 64 MiB chunks until the kill, then give it all back at once: the
         # node is over the threshold only while the monitor acts, and not while the
         # trial is retried (held any longer, every new worker is killed too).
@@ -630,14 +644,14 @@ checkpoint_every: 10
         ballast = []
         limit = int(threshold * total - (total - _available_bytes()) + gib)
         try:
-            while time.time() < deadline and _alive(pid):
+            while time.time() < deadline and failpoints.alive(pid):
                 if len(ballast) * chunk * 8 < limit:
                     ballast.append(np.ones(chunk))  # touched: resident
                 else:
                     time.sleep(0.02)
         finally:
             del ballast
-        assert not _alive(pid), "Ray's memory monitor did not kill the trial"
+        assert not failpoints.alive(pid), "Ray's memory monitor did not kill the trial"
         proc.wait(timeout=300)
         output = log.read_text()
         assert proc.returncode == 0, output[-3000:]
@@ -647,7 +661,7 @@ checkpoint_every: 10
         (trial,) = summary["trials"]
         assert trial["status"] == "TERMINATED" and trial["pid"] != pid
         final = json.loads(sorted(exp.glob("*/checkpoint_*/result.json"))[-1].read_text())
-        assert [len(r) for r in final["per_seed"]["returns"]] == [300, 300]
+        assert [len(r) for r in final["per_seed"]["returns"]] == [scaled_episodes(300)] * 2
     finally:
         cluster.stop()
 
@@ -658,62 +672,41 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
 ) -> None:
     """A random sampler, seeded: the resumed sweep runs the calm sweep's configs, once
     each, with its results, and the study holds each once (none FAIL or RUNNING)."""
-    # Six trials, one at a time: when the kill comes, two or more are still to run, so the
-    # driver is alive (and the sweep unfinished) however fast the machine is.
+    # Six trials, one at a time; the driver is killed while the third or a later one is
+    # held at a failpoint mid-episode, so it is under way, and at least one more is to run.
     text = spec_text("crash", samples=6, concurrent=1, episodes=15, sampler="random")
     (tmp_path / "space.yaml").write_text(text)
-    cmd = [
-        sys.executable,
-        "-m",
-        "aesweep.cli",
-        "run",
-        "space.yaml",
-        "--storage-path",
-        "res",
-        "--address",
-        cluster.address,
-    ]
+    points = tmp_path / "points"
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res"]
     proc = subprocess.Popen(
-        cmd,
+        [*cmd, "--address", cluster.address],
         cwd=tmp_path,
-        env=cluster.client_env,
+        env={
+            **cluster.client_env,
+            failpoints.SPEC_VAR: "mid-episode=pause",
+            failpoints.DIR_VAR: str(points),
+        },
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
     exp = tmp_path / "res" / "crash" / "scenario-0"
-    deadline = time.time() + 300
-    while time.time() < deadline and len(list(exp.glob("*/checkpoint_*/result.json"))) < 2:
-        assert proc.poll() is None, "the sweep ended before it was killed"
-        time.sleep(0.2)
-    finished = {p: p.stat().st_mtime for p in exp.glob("*/checkpoint_*/result.json")}
-    assert len(finished) >= 2
 
-    def reporting_unfinished() -> list[Path]:  # a trial under way: training, not finished
-        # The worker's own phase.json, not Tune's result.json: the driver writes that one
-        # late, and on a fast machine a 15-episode trial can finish before it shows. Its
-        # params.json too: until the driver has written it, nothing on disk says which
+    def finished_results() -> list[Path]:
+        return list(exp.glob("*/checkpoint_*/result.json"))
+
+    def under_way_after_two(hold: failpoints.Hold) -> bool:
+        # One trial at a time: while this one is held, the finished ones stay as they are.
+        # Its params.json too: until the driver has written it, nothing on disk says which
         # config the trial runs, and status cannot list it (seen on an idle machine).
-        # A trial at its end (phase "done", its last checkpoint not yet written) would
-        # finish before the kill: seen on an idle machine, where status then rightly
-        # showed nothing interrupted.
-        return [
-            d
-            for d in exp.glob("train_trial_*")
-            if (d / "phase.json").exists()
-            and (d / "params.json").exists()
-            and json.loads((d / "phase.json").read_text()).get("phase") in ("autoencoder", "dqn")
-            and not list(d.glob("checkpoint_*/result.json"))
-        ]
+        mine = [d for d in exp.glob("train_trial_*") if _phase(d).get("pid") == hold.pid]
+        return len(finished_results()) >= 2 and any((d / "params.json").exists() for d in mine)
 
-    # While the driver lives, a second one is refused before Ray starts. (Asked before the
-    # wait below: it takes seconds, in which a 15-episode trial can finish.)
+    failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, under_way_after_two)
+    finished = {p: p.stat().st_mtime for p in finished_results()}
+    assert 2 <= len(finished) <= 5
+    # While the driver lives, a second one is refused before Ray starts.
     second = aesweep("resume", "res/crash", cwd=tmp_path)
     assert second.returncode == 2 and "is driven by `aesweep run`" in second.stderr
-    while time.time() < deadline and not reporting_unfinished():
-        assert proc.poll() is None, "the sweep ended before it was killed"
-        time.sleep(0.1)
-    finished = {p: p.stat().st_mtime for p in exp.glob("*/checkpoint_*/result.json")}
-    assert len(finished) <= 5, "the sweep finished before the kill: poll faster"
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
     # What Tune last saved as running is shown as interrupted: no driver runs it now.
@@ -1050,19 +1043,22 @@ def test_a_killed_race_continues_to_the_same_decisions(
 
     exp = tmp_path / "res" / "killed"
     cmd = [sys.executable, "-m", "aesweep.cli", "confirm", str(exp), *flags]
+    points = tmp_path / "points"
     driver = subprocess.Popen(
         [*cmd, "--address", cluster.address],
         cwd=tmp_path,
-        env=cluster.client_env,
+        env={
+            **cluster.client_env,
+            # Mid-round: round 0 done, round 1 under way, held just after one of its runs
+            # was kept as it ended (a second may be, by the driver's other thread).
+            failpoints.SPEC_VAR: "race-run-kept=pause@round>=2",
+            failpoints.DIR_VAR: str(points),
+        },
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    deadline = time.time() + 300
     kept = exp / "confirm" / "rounds" / "round-1"
-    # Mid-round: round 0 done, round 1 under way with some of its runs kept as they ended.
-    while time.time() < deadline and not list(kept.glob("*.json")):
-        assert driver.poll() is None, "the race ended before it was killed"
-        time.sleep(0.2)
+    failpoints.wait_held(points, "race-run-kept", lambda: driver.poll() is None)
     driver.send_signal(signal.SIGKILL)
     driver.wait(timeout=60)
     assert (exp / "confirm/rounds/round-0.json").exists()
