@@ -24,7 +24,9 @@ Off, a point costs one function call and a test of an empty dict.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
+import numbers
 import operator
 import os
 import time
@@ -37,30 +39,42 @@ SPEC_VAR = "AESWEEP_FAILPOINTS"
 DIR_VAR = "AESWEEP_FAILPOINT_DIR"
 POLL_S = 0.01  # how often a held process looks for its go file
 
-# Every point the code passes, with where it is. One home: the docs list these.
-POINTS = {
-    "autoencoder": "AE pretraining, halfway through its steps (context: step)",
-    "after-checkpoint": "a trial just after Tune took a checkpoint (context: episodes)",
-    "mid-episode": (
-        "the DQN loop at an episode's end between two checkpoints, other agents "
-        "mid-episode (context: episodes, the slowest agent's; checkpoints, made by this "
-        "process; resumed, 1 when it began from a checkpoint)"
+# Every point the code passes: where it is, and the numbers its context holds (the keys a
+# condition may name). One home: docs/reliability.md lists these.
+POINTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "autoencoder": (
+        "AE pretraining, halfway through its steps (unless early stopping ended it before)",
+        ("step",),
     ),
-    "evaluation": "the greedy evaluation, after its first episode ended (context: episodes)",
+    "after-checkpoint": ("a trial just after its checkpoint went to Tune", ("episodes",)),
+    "mid-episode": (
+        "the DQN loop at an episode's end between two checkpoints, the other agents "
+        "mid-episode (episodes: the slowest agent's; checkpoints: made by this process; "
+        "resumed: 1 when it began from a checkpoint)",
+        ("episodes", "checkpoints", "resumed"),
+    ),
+    "evaluation": (
+        "the greedy evaluation, at each of its episodes' ends (episodes: the fewest done)",
+        ("episodes",),
+    ),
     "driver-between-saves": (
-        "the driver between Tune's save of its trials and the searcher's save "
-        "(context: completed, the trials told to Optuna so far)"
+        "the driver in Tune's save, after its trials' state and before the searcher's went "
+        "to the staging folder (neither uploaded yet; completed: trials told to Optuna)",
+        ("completed",),
     ),
     "race-run-kept": (
-        "the driver just after a finished run of a race round was kept (context: round, "
-        "1-based; kept, that round's runs kept so far)"
+        "the driver just after a finished run of a race round was kept (round: 1-based; "
+        "kept: that round's runs kept so far)",
+        ("round", "kept"),
     ),
     "race-between-rounds": (
-        "the driver after a race round was written, before the next begins "
-        "(context: round, the rounds done)"
+        "the driver after a race round was written, before the next begins (round: the "
+        "rounds done)",
+        ("round",),
     ),
     "store-upload": (
-        "an upload to the store (s3://), before the object is written (context: path, the URL)"
+        "an upload to the store (s3://), before the object is written (path: its URL)",
+        (),
     ),
 }
 
@@ -85,7 +99,7 @@ class Condition:
 
     def holds(self, context: dict[str, Any]) -> bool:
         found = context.get(self.key)
-        return isinstance(found, int | float) and _COMPARE[self.op](found, self.value)
+        return isinstance(found, numbers.Real) and _COMPARE[self.op](float(found), self.value)
 
 
 @dataclass(frozen=True)
@@ -126,6 +140,11 @@ def parse(spec: str) -> dict[str, Point]:
         if action not in ("pause", "off"):
             raise FailpointError(f"{SPEC_VAR}: {name}: action '{action}' is not pause or off")
         conditions = tuple(_condition(name, c) for c in conds.split(",") if c.strip())
+        keys = POINTS[name][1]
+        for c in conditions:
+            if c.key not in keys:
+                known = f"its numbers are {', '.join(keys)}" if keys else "it has no numbers"
+                raise FailpointError(f"{SPEC_VAR}: {name}: no number '{c.key}' ({known})")
         if action == "pause":
             points[name] = Point(name, action, conditions)
         else:
@@ -136,7 +155,7 @@ def parse(spec: str) -> dict[str, Point]:
 def _condition(point: str, text: str) -> Condition:
     for op in (">=", "<=", ">", "<", "="):  # two-character operators first
         key, sep, value = text.partition(op)
-        if sep:
+        if sep and key.strip().isidentifier():
             try:
                 return Condition(key.strip(), op, float(value))
             except ValueError:
@@ -146,7 +165,7 @@ def _condition(point: str, text: str) -> Condition:
 
 _points: dict[str, Point] | None = None
 _folder: Path | None = None
-_hits = 0
+_hits = itertools.count(1)
 
 
 def configure(spec: str | None, folder: str | os.PathLike[str] | None) -> None:
@@ -158,7 +177,7 @@ def configure(spec: str | None, folder: str | os.PathLike[str] | None) -> None:
     points = parse(spec)
     if points and not folder:
         raise FailpointError(f"{SPEC_VAR} is set: {DIR_VAR} must name a folder for its files")
-    _points, _folder = points, Path(folder) if folder else None
+    _points, _folder = points, Path(folder).absolute() if folder else None
 
 
 def check_environment() -> None:
@@ -168,8 +187,12 @@ def check_environment() -> None:
 
 
 def environment() -> dict[str, str]:
-    """The variables that switch this run's points on, for its Ray workers."""
-    return {k: os.environ[k] for k in (SPEC_VAR, DIR_VAR) if os.environ.get(k)}
+    """The variables that switch this run's points on, for its Ray workers (the folder
+    made absolute: a worker runs in another working folder)."""
+    found = {k: os.environ[k] for k in (SPEC_VAR, DIR_VAR) if os.environ.get(k)}
+    if DIR_VAR in found:
+        found[DIR_VAR] = str(Path(found[DIR_VAR]).absolute())
+    return found
 
 
 def armed(name: str) -> bool:
@@ -192,18 +215,27 @@ def hit(name: str, **context: Any) -> None:
     assert _folder is not None
     if (_folder / f"{name}.off").exists():
         return
-    global _hits
-    _hits += 1
-    stem = f"{name}.{os.getpid()}.{_hits}"  # a new name for every hold
-    record = {"point": name, "pid": os.getpid(), "n": _hits, "at": time.time(), "context": context}
+    n = next(_hits)  # atomic under the GIL: the driver's threads hold at points too
+    pid = os.getpid()
+    stem = f"{name}.{pid}.{n}"  # a new name for every hold of this process
+    record = {
+        "point": name,
+        "pid": pid,
+        "started": _start_time(pid),  # with the pid, the process (pids are reused)
+        "n": n,
+        "at": time.time(),
+        "context": context,
+    }
     _folder.mkdir(parents=True, exist_ok=True)
+    go, held_file = _folder / f"{stem}.go", _folder / f"{stem}.held"
+    go.unlink(missing_ok=True)  # left by an earlier process with this pid: not ours
     partial = _folder / f"{stem}.partial"
-    partial.write_text(json.dumps(record))
-    os.replace(partial, _folder / f"{stem}.held")  # whole or not at all
-    go = _folder / f"{stem}.go"
+    partial.write_text(json.dumps(record, default=float))
+    os.replace(partial, held_file)  # whole or not at all
     while not go.exists():
         time.sleep(POLL_S)
-    for path in (go, _folder / f"{stem}.held"):
+    # The held file first: once it is gone, no reader takes this process for held.
+    for path in (held_file, go):
         with contextlib.suppress(OSError):
             path.unlink()
 
@@ -215,16 +247,24 @@ def hit(name: str, **context: Any) -> None:
 def held(folder: Path, name: str | None = None) -> list[Hold]:
     """The processes held now (at ``name``, or at any point), oldest first. One already
     released (its go file there, the process not yet gone on) is not held, nor one
-    killed while it was (its file stays)."""
+    killed while it was (its file stays), nor another process that reuses its pid."""
     out = []
     for path in folder.glob(f"{name or '*'}.*.held"):
         if _go(path).exists():
             continue
         with contextlib.suppress(OSError, ValueError, KeyError):
             r = json.loads(path.read_text())
-            if alive(r["pid"]):
+            if alive(r["pid"]) and _start_time(r["pid"]) == r["started"]:
                 out.append(Hold(r["point"], r["pid"], r["n"], r["at"], r["context"], path))
     return sorted(out, key=lambda h: h.at)
+
+
+def _start_time(pid: int) -> int | None:
+    """When ``pid`` started, in clock ticks since boot (/proc/PID/stat field 22)."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def alive(pid: int) -> bool:
@@ -246,7 +286,8 @@ def _go(held_file: Path) -> Path:
 
 
 def switch_off(folder: Path, name: str) -> None:
-    """From now on no process holds at ``name`` (those held stay held)."""
+    """No process that reaches ``name`` from now on holds there (those held stay held,
+    and one that was just past the check may still hold: release what is held after)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / f"{name}.off").touch()
 
@@ -258,8 +299,8 @@ def wait_held(
     want: Callable[[Hold], bool] = lambda hold: True,
     timeout_s: float = 900,
 ) -> Hold:
-    """The first process held at ``name`` that ``want`` accepts; others held there are
-    released. Raises AssertionError if ``running()`` turns false first (the run ended
+    """The first process held at ``name`` that ``want`` accepts; those held there that
+    it rejects are released. Raises AssertionError if ``running()`` turns false first (the run ended
     without reaching the point) or after ``timeout_s``, a bound on a hang, not a tuning.
     """
     deadline = time.monotonic() + timeout_s

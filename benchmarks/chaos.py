@@ -68,6 +68,7 @@ max_failures: 100
 """
 KINDS = ("worker", "raylet", "driver", "head")
 HELD_AT = ("mid-episode", "after-checkpoint")  # where --at-points holds a worker to kill
+SKIP_HOLDS = 60  # --at-points: up to this many holds let go before each kill
 
 
 @dataclass
@@ -147,6 +148,18 @@ def running_trial_pids(exp: AnyPath) -> list[int]:
     return pids
 
 
+def raylet_of(cluster: LocalCluster, pid: int) -> int | None:
+    """The node manager port of the worker node whose raylet ``pid`` runs under (None:
+    the head's, or gone)."""
+    parents, cmdlines = cluster._process_table()
+    while pid in parents:
+        for port in cluster.workers:
+            if f"--node_manager_port={port} ".encode() in cmdlines.get(pid, b""):
+                return port
+        pid = parents[pid]
+    return None
+
+
 def run_calm(workdir: Path, url: str, env: dict[str, str]) -> tuple[float, dict[str, Any]]:
     chaos = Chaos(workdir, url, env)
     chaos.start_cluster()
@@ -193,6 +206,9 @@ def run_chaos(
     while True:
         wait_until = time.time() + rng.uniform(*every)
         hold = None
+        # At failpoints, the kills spread over the sweep by holds passed, not seconds:
+        # this many holds are let go before the one the kill comes at.
+        skip = rng.randrange(SKIP_HOLDS)
         while (hold is None) if at_points else (time.time() < wait_until):
             assert chaos.driver is not None
             code = chaos.driver.poll()
@@ -202,7 +218,12 @@ def run_chaos(
                 chaos.anomalies.append(f"a driver exited with {code} on its own; resumed")
                 chaos.start_driver("resume")
             if at_points and len(chaos.kills) < (max_kills or 0):
-                hold = next(iter(failpoints.held(points)), None)
+                for held in failpoints.held(points):
+                    if skip == 0:
+                        hold = held
+                        break
+                    failpoints.release(held)
+                    skip -= 1
             elif at_points:  # enough: the points off, any worker held since on its way
                 for name in HELD_AT:
                     failpoints.switch_off(points, name)
@@ -238,7 +259,9 @@ def run_chaos(
                 os.kill(pid, signal.SIGKILL)
             chaos.kills.append({"at_s": at, "kind": kind, "pid": pid})
         elif kind == "raylet":
-            port = rng.choice(chaos.cluster.workers)
+            # The held worker's raylet, when it is on a worker node: the kill lands on it.
+            port = raylet_of(chaos.cluster, hold.pid) if hold is not None else None
+            port = port if port is not None else rng.choice(chaos.cluster.workers)
             killed = chaos.cluster.kill_worker(port)
             chaos.cluster.workers.remove(port)
             chaos.cluster.add_worker(num_cpus=1)

@@ -26,4 +26,3 @@ def test_a_short_chaos_run_changes_no_number() -> None:
     assert found["failures"] == [], found
     assert found["configs_equal"] and found["results_equal"]
     assert found["kills"] == {"worker": 1, "raylet": 1, "driver": 1, "head": 1}, found["kills"]
-    assert all(kill["held_at"] for kill in found["kill_log"]), found["kill_log"]

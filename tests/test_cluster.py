@@ -88,8 +88,10 @@ def test_killed_worker_node_loses_nothing(
     points = tmp_path / "points"
     # Both trials held just after a checkpoint (one on each node): under way when the
     # worker node dies, whatever the host's speed.
+    deadline = time.monotonic() + 900  # a bound on a hang, not a tuning
     while len({hold.pid for hold in failpoints.held(points, "after-checkpoint")}) < 2:
         assert proc.poll() is None, "the sweep ended before both trials were held"
+        assert time.monotonic() < deadline, "the two trials were not both held in 900 s"
         time.sleep(failpoints.POLL_S)
     failpoints.switch_off(points, "after-checkpoint")
     assert cluster.kill_worker(worker) > 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -36,6 +37,12 @@ def test_a_spec_switches_named_points_on_with_their_conditions() -> None:
         ("evaluation=crash", "action 'crash' is not pause or off"),
         ("evaluation=pause@episodes~3", "'episodes~3' is not key>=number"),
         ("evaluation=pause@episodes>=x", "'episodes>=x' is not key>=number"),
+        ("evaluation=pause@x=>1", "'x=>1' is not key>=number"),
+        (
+            "mid-episode=pause@checkpoint>=1",
+            "no number 'checkpoint' (its numbers are episodes, checkpoints, resumed)",
+        ),
+        ("store-upload=pause@path=1", "no number 'path' (it has no numbers)"),
     ],
 )
 def test_a_bad_spec_is_refused_in_words(spec: str, words: str) -> None:
@@ -88,7 +95,15 @@ def test_a_process_holds_where_its_conditions_hold_until_released(tmp_path: Path
     # Held: it has passed point 0 (its condition did not hold) and no further.
     assert proc.stdout is not None and proc.stdout.readline() == "passed 0\n"
     assert proc.poll() is None and failpoints.held(tmp_path) == [hold]
+    # A record of another process with this pid (pids are reused) is not this hold: the
+    # record names the process by its start time too.
+    record = json.loads(hold.path.read_text())
+    hold.path.write_text(json.dumps({**record, "started": record["started"] - 1}))
+    assert failpoints.held(tmp_path) == []
+    hold.path.write_text(json.dumps(record))
+    assert failpoints.held(tmp_path) == [hold]
     failpoints.release(hold)
+    assert failpoints.held(tmp_path, "mid-episode") == []  # released: no longer held
     second = failpoints.wait_held(tmp_path, "mid-episode", alive)
     assert second.context["episodes"] == 2 and second.n == hold.n + 1
     failpoints.switch_off(tmp_path, "mid-episode")  # those held stay held ...

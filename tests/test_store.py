@@ -434,7 +434,8 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
 ) -> None:
     (tmp_path / "space.yaml").write_text(spec_text("crash", samples=4, concurrent=1, episodes=15))
     url = f"s3://{BUCKET}/kill"
-    # Killed between Tune's save of its trials and the searcher's, two trials told.
+    # Killed in the middle of a save of Tune's (its trials' state written to the staging
+    # folder, the searcher's not yet), two trials told to Optuna.
     proc = start_driver(cluster, tmp_path, url, "driver-between-saves=pause@completed>=2")
     failpoints.wait_held(tmp_path / "points", "driver-between-saves", lambda: proc.poll() is None)
 
@@ -443,7 +444,7 @@ def test_driver_killed_then_resumed_from_s3_elsewhere(
         return [k for k in keys if "/checkpoint_" in k and k.endswith("/result.json")]
 
     done = {k: s3.read(k) for k in finished()}
-    assert 2 <= len(done) <= 3  # (a third may have finished while the driver was held)
+    assert len(done) >= 2  # (the baseline's among them, or not yet)
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
     # Resume from another machine: machine-a's disk (its local journal) is gone.

@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -238,6 +239,19 @@ def test_token_in_home_joins_and_a_wrong_token_is_refused(
     assert "refused the token from the RAY_AUTH_TOKEN variable" in line
 
 
+def _held_search_trial(scenario: Path, hold: failpoints.Hold) -> bool:
+    """Whether ``hold`` is a search trial's worker (not the baseline's) whose params.json
+    the driver has written (until then nothing on disk says which config it runs)."""
+    for trial in scenario.glob("train_trial_*"):
+        if _phase(trial).get("pid") == hold.pid:
+            try:
+                params = json.loads((trial / "params.json").read_text())
+            except (OSError, ValueError):
+                return False
+            return not params.get("__baseline__")
+    return False
+
+
 def _finished_search_trials(scenario: Path) -> list[Path]:
     """Final results of the search's trials (not the baseline's own trial).
 
@@ -281,13 +295,13 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
         cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
     )
     exp = tmp_path / "res" / "resumable" / "scenario-0"
-    # Interrupted while the second or third trial is held mid-episode (one at a time):
-    # one finished, and the sweep cannot end before the interrupt.
-    hold = failpoints.wait_held(
+    # Interrupted while the second or third search trial is held mid-episode (one at a
+    # time): one or two finished, so the sweep cannot end before the interrupt.
+    failpoints.wait_held(
         points,
         "mid-episode",
         lambda: proc.poll() is None,
-        lambda hold: 1 <= len(_finished_search_trials(exp)) <= 2,
+        lambda hold: _held_search_trial(exp, hold) and 1 <= len(_finished_search_trials(exp)) <= 2,
     )
     first_done = _finished_search_trials(exp)
     # status reads the folder while the sweep runs.
@@ -296,8 +310,15 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
     finished_dir = first_done[0].parent.parent
     stamp = first_done[0].stat().st_mtime
     proc.send_signal(signal.SIGINT)  # what Ctrl-C does
-    failpoints.switch_off(points, "mid-episode")  # nothing holds up Tune's stop
-    failpoints.release(hold)
+    failpoints.switch_off(points, "mid-episode")  # nothing holds up Tune's stop:
+
+    def release_all() -> None:  # (the baseline's worker too, or one just past the switch)
+        while proc.poll() is None:
+            for held in failpoints.held(points):
+                failpoints.release(held)
+            time.sleep(failpoints.POLL_S)
+
+    threading.Thread(target=release_all, daemon=True).start()
     out, _ = proc.communicate(timeout=120)
     assert not (tmp_path / "res" / "resumable" / "summary.json").exists()
     # aesweep's own way to continue, not Tune's Tuner.restore hint.
@@ -471,8 +492,10 @@ def wait_tune_registered(exp: Path, alive: Any) -> None:
     newest = max(p.parent.name for p in trial.glob("checkpoint_*/state.pt"))
     # Tune keeps its checkpoint manager there cloudpickled, as hex.
     needle = newest.encode().hex()
+    deadline = time.monotonic() + 900  # a bound on a hang, not a tuning
     while not any(needle in p.read_text() for p in exp.glob("experiment_state-*.json")):
         assert alive(), f"the sweep ended before Tune registered {newest}"
+        assert time.monotonic() < deadline, f"Tune did not register {newest} in 900 s"
         time.sleep(failpoints.POLL_S)
 
 
@@ -672,8 +695,9 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
 ) -> None:
     """A random sampler, seeded: the resumed sweep runs the calm sweep's configs, once
     each, with its results, and the study holds each once (none FAIL or RUNNING)."""
-    # Six trials, one at a time; the driver is killed while the third or a later one is
-    # held at a failpoint mid-episode, so it is under way, and at least one more is to run.
+    # Six trials, one at a time (the baseline beside them); the driver is killed while
+    # the third or a later search trial is held at a failpoint mid-episode: under way,
+    # and at least one more to run.
     text = spec_text("crash", samples=6, concurrent=1, episodes=15, sampler="random")
     (tmp_path / "space.yaml").write_text(text)
     points = tmp_path / "points"
@@ -695,15 +719,12 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
         return list(exp.glob("*/checkpoint_*/result.json"))
 
     def under_way_after_two(hold: failpoints.Hold) -> bool:
-        # One trial at a time: while this one is held, the finished ones stay as they are.
-        # Its params.json too: until the driver has written it, nothing on disk says which
-        # config the trial runs, and status cannot list it (seen on an idle machine).
-        mine = [d for d in exp.glob("train_trial_*") if _phase(d).get("pid") == hold.pid]
-        return len(finished_results()) >= 2 and any((d / "params.json").exists() for d in mine)
+        # One search trial at a time: while this one is held, no other search trial ends.
+        return _held_search_trial(exp, hold) and len(_finished_search_trials(exp)) >= 2
 
     failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, under_way_after_two)
     finished = {p: p.stat().st_mtime for p in finished_results()}
-    assert 2 <= len(finished) <= 5
+    assert 2 <= len(_finished_search_trials(exp)) <= 5
     # While the driver lives, a second one is refused before Ray starts.
     second = aesweep("resume", "res/crash", cwd=tmp_path)
     assert second.returncode == 2 and "is driven by `aesweep run`" in second.stderr
