@@ -1065,23 +1065,32 @@ def test_a_killed_race_continues_to_the_same_decisions(
     exp = tmp_path / "res" / "killed"
     cmd = [sys.executable, "-m", "aesweep.cli", "confirm", str(exp), *flags]
     points = tmp_path / "points"
-    driver = subprocess.Popen(
-        [*cmd, "--address", cluster.address],
-        cwd=tmp_path,
-        env={
-            **cluster.client_env,
-            # Mid-round: round 0 done, round 1 under way, held just after one of its runs
-            # was kept as it ended (a second may be, by the driver's other thread).
-            failpoints.SPEC_VAR: "race-run-kept=pause@round>=2",
-            failpoints.DIR_VAR: str(points),
-        },
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+
+    def killed_at(point: str) -> None:
+        """A race driver SIGKILLed where it holds at ``point``."""
+        driver = subprocess.Popen(
+            [*cmd, "--address", cluster.address],
+            cwd=tmp_path,
+            env={
+                **cluster.client_env,
+                failpoints.SPEC_VAR: point,
+                failpoints.DIR_VAR: str(points),
+            },
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        failpoints.wait_held(points, point.split("=")[0], lambda: driver.poll() is None)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(timeout=60)
+
+    # Between rounds: round 0 written, round 1 not begun.
+    killed_at("race-between-rounds=pause@round>=1")
+    assert (exp / "confirm/rounds/round-0.json").exists()
+    assert not (exp / "confirm/rounds/round-1").exists()
+    # Continued, then mid-round: round 1 under way, held just after one of its runs was
+    # kept as it ended (a second may be, by the driver's other thread).
+    killed_at("race-run-kept=pause@round>=2")
     kept = exp / "confirm" / "rounds" / "round-1"
-    failpoints.wait_held(points, "race-run-kept", lambda: driver.poll() is None)
-    driver.send_signal(signal.SIGKILL)
-    driver.wait(timeout=60)
     assert (exp / "confirm/rounds/round-0.json").exists()
     assert not (exp / "confirm/rounds/round-1.json").exists()
     kept_runs = sorted(p.stem for p in kept.glob("*.json"))
