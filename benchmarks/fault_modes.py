@@ -4,8 +4,8 @@ Each fault test kills at a failpoint the code holds (docs/reliability.md), so no
 depend on how fast the host runs. This runs each of them ``--runs`` times in each mode:
 
   normal  as CI runs them
-  slow    beside busy neighbours: one spinning process pinned to each core, so the
-          tests' processes get about half of each core
+  slow    beside busy neighbours: one spinning process pinned to each core at Ray
+          workers' niceness (15), so the trials get about half of each core
   fast    the trials' budgets cut to a third (AESWEEP_TEST_EPISODE_SCALE=0.34: the
           kill-point test's 60 episodes become 20), as a faster host's trials end sooner
 
@@ -41,6 +41,7 @@ FAULT_TESTS = {
     "chaos": "tests/test_chaos.py::test_a_short_chaos_run_changes_no_number",
 }
 MODES = ("normal", "slow", "fast")
+NICE_15, SPIN = ("nice", "-n", "15"), "while True: pass"
 
 
 @contextlib.contextmanager
@@ -51,7 +52,9 @@ def busy_neighbours(mode: str) -> Iterator[None]:
         for core in sorted(os.sched_getaffinity(0)):
             spinners.append(
                 subprocess.Popen(
-                    ["taskset", "-c", str(core), sys.executable, "-c", "while True: pass"]
+                    # At Ray workers' own niceness (15): a spinner at 0 leaves a trial
+                    # about 4 % of a core (tried: the kill-point test ran 17 min).
+                    [*NICE_15, "taskset", "-c", str(core), sys.executable, "-c", SPIN]
                 )
             )
     try:
