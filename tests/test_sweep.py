@@ -240,15 +240,21 @@ def test_token_in_home_joins_and_a_wrong_token_is_refused(
 
 
 def _held_search_trial(scenario: Path, hold: failpoints.Hold) -> bool:
-    """Whether ``hold`` is a search trial's worker (not the baseline's) whose params.json
-    the driver has written (until then nothing on disk says which config it runs)."""
-    for trial in scenario.glob("train_trial_*"):
-        if _phase(trial).get("pid") == hold.pid:
+    """Whether ``hold`` is a search trial's worker (not the baseline's). Waits, while it
+    is held, for the driver to write its params.json (until then nothing on disk says
+    which config it runs): a short trial's holds would all pass before it appears."""
+    deadline = time.monotonic() + 900  # a bound on a hang, not a tuning
+    while failpoints.alive(hold.pid) and time.monotonic() < deadline:
+        for trial in scenario.glob("train_trial_*"):
+            phase = _phase(trial)
+            if phase.get("pid") != hold.pid or phase.get("phase") == "done":
+                continue
             try:
                 params = json.loads((trial / "params.json").read_text())
             except (OSError, ValueError):
-                return False
+                break  # not yet written
             return not params.get("__baseline__")
+        time.sleep(failpoints.POLL_S)
     return False
 
 
@@ -301,7 +307,7 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
         points,
         "mid-episode",
         lambda: proc.poll() is None,
-        lambda hold: _held_search_trial(exp, hold) and 1 <= len(_finished_search_trials(exp)) <= 2,
+        lambda hold: 1 <= len(_finished_search_trials(exp)) <= 2 and _held_search_trial(exp, hold),
     )
     first_done = _finished_search_trials(exp)
     # status reads the folder while the sweep runs.
@@ -720,7 +726,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
 
     def under_way_after_two(hold: failpoints.Hold) -> bool:
         # One search trial at a time: while this one is held, no other search trial ends.
-        return _held_search_trial(exp, hold) and len(_finished_search_trials(exp)) >= 2
+        return len(_finished_search_trials(exp)) >= 2 and _held_search_trial(exp, hold)
 
     failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, under_way_after_two)
     finished = {p: p.stat().st_mtime for p in finished_results()}
