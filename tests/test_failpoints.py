@@ -1,4 +1,5 @@
-"""The failpoints themselves: parsed, held, released, killed, and free when off."""
+"""The failpoints themselves: parsed, held, released, killed, switched off. (Their cost
+when off is measured by benchmarks/failpoint_cost.sh, not here.)"""
 
 from __future__ import annotations
 
