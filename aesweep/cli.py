@@ -292,6 +292,14 @@ def _experiment_dir(path: str) -> AnyPath:
     return exp_dir
 
 
+def _best_yaml_line(confirmation: dict[str, Any]) -> str:
+    """What best.yaml holds after a race (aesweep.confirm.best_choice)."""
+    decided = confirmation.get("best")
+    if decided:
+        return f"best.yaml: trial {decided['trial_id']}, decided better than the baseline"
+    return "best.yaml: the baseline config (no candidate decided better)"
+
+
 def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     from aesweep import results
     from aesweep.metrics import BOUND_NOTES
@@ -301,6 +309,7 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     if summary.get("race_spec"):  # no search: the race is the whole result
         if confirmation:
             _print_confirmed(confirmation)
+            print(_best_yaml_line(confirmation))
         print(f"wrote {exp_dir / 'summary.json'} and {exp_dir / 'best.yaml'}")
         return
     print(results.progress_line(summary))
@@ -310,7 +319,9 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     gain = best.get("gain")
     objective = summary["objective"][0]["metric"]
     value = results.format_metric(best, objective) + results.figure_mark(best)
-    print(f"best trial {best['trial_id']}: {best['params']}")
+    raced = confirmation is not None and confirmation.get("format") is not None
+    # With a race, the search's best is not what best.yaml holds: say which is which.
+    print(f"{'searched best' if raced else 'best'} trial {best['trial_id']}: {best['params']}")
     print(f"  {objective} (IQM over seeds) = {value}")
     paired = results.paired_figures(best, objective)
     if paired:  # against the baseline on the same seeds, the objective's own figure first
@@ -322,12 +333,14 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     print(f"  ranked by {', then '.join(summary.get('ranking', []))}")
     if confirmation:
         _print_confirmed(confirmation)
+    if confirmation is not None and raced:
+        print(_best_yaml_line(confirmation))
     print(f"wrote {exp_dir / 'summary.json'} and {exp_dir / 'best.yaml'}")
 
 
 def _print_confirmed(confirmation: dict[str, Any]) -> None:
     """The race: each candidate's decision, its Δ with the sequence's bounds, its seeds."""
-    from aesweep.confirm import bounds_text, is_race, verdict_text
+    from aesweep.confirm import bounds_text, is_race, level_text, verdict_text
 
     if not is_race(confirmation):
         print("confirmation: from before the race (a fixed seed count); see confirm.json")
@@ -338,8 +351,9 @@ def _print_confirmed(confirmation: dict[str, Any]) -> None:
         f"race ({state}): round {confirmation['rounds_done']} of {confirmation['rounds_planned']}"
         f", rounds of {s['round_seeds']} fresh seeds up to {s['max_seeds']} x {s['episodes']} "
         f"episodes; {s['metric']} Δ (candidate − baseline, > 0 better) with its "
-        f"{1 - s['alpha']:.0%} sequence over all {len(confirmation['candidates'])} candidates "
-        f"(α {confirmation['alpha_each']:.3g} each), δ {s['delta']:g}:"
+        f"{level_text(confirmation)} (α {s['alpha']:g} over all "
+        f"{len(confirmation['candidates'])} candidates, {confirmation['alpha_each']:.3g} each), "
+        f"δ {s['delta']:g}:"
     )
     print(f"  {'trial':<22}{'seeds':>6}  {s['metric'] + ' Δ [bounds]':<30}decision")
     for row in confirmation["candidates"]:
@@ -437,7 +451,18 @@ def cmd_resume(args: argparse.Namespace) -> int:
     return 0
 
 
-CONFIRM_FLAGS = ("top", "round_seeds", "max_seeds", "seeds", "alpha", "delta", "metric", "episodes")
+CONFIRM_FLAGS = (
+    "top",
+    "round_seeds",
+    "max_seeds",
+    "seeds",
+    "alpha",
+    "delta",
+    "metric",
+    "episodes",
+    "spending",
+    "ceiling_seeds",
+)
 
 
 def cmd_confirm(args: argparse.Namespace) -> int:
@@ -600,7 +625,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     spec = results.load_experiment_spec(exp_dir)
     summary = results.summarize(exp_dir)
     ranked = results.ranked_trials(spec, summary["trials"])
-    from aesweep.confirm import is_race, load_confirmation
+    from aesweep.confirm import best_choice, is_race, load_confirmation
 
     confirmation = load_confirmation(exp_dir)
     if summary["race_spec"] and is_race(confirmation) and confirmation:
@@ -622,19 +647,15 @@ def cmd_export(args: argparse.Namespace) -> int:
             return (1, order.index(tid)) if tid in order else (2, 0)
 
         ranked.sort(key=place)
-        if (
-            ranked
-            and confirmation.get("best")
-            and ranked[0]["trial_id"] == confirmation["best"]["trial_id"]
-        ):
-            note = (
-                " (decided better than the baseline)"
-                if confirmation["best_decided"]
-                else " (undecided: no candidate decided better than the baseline; the best "
-                "point estimate)"
-            )
-            if not confirmation["best_decided"]:
-                print(f"aesweep: note: {note.strip(' ()')}", file=sys.stderr)
+        if confirmation["best"] is not None:
+            note = " (decided better than the baseline)"
+        else:  # as best.yaml: the baseline, not the winner's-curse pick of largest mean Δ
+            choice = best_choice(spec, confirmation, None)
+            assert choice is not None  # a race always has one
+            ranked.insert(0, {"trial_id": "baseline", "trial_config": choice.config})
+            state = "in the race" if confirmation["finished"] else "so far"
+            note = f" (the baseline config: no candidate decided better than it {state})"
+            print(f"aesweep: note: {note.strip(' ()')}", file=sys.stderr)
     ranked = ranked[: args.top]
     if not ranked:
         raise UsageError(f"{exp_dir}: no finished trial to export yet")
@@ -735,11 +756,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     confirm_parser.add_argument("experiment", help="DIR/NAME of a finished sweep")
     confirm_parser.add_argument("--top", type=int, help="configs per scenario (default 3)")
+    confirm_parser.add_argument("--round-seeds", type=int, help="fresh seeds per round (default 8)")
     confirm_parser.add_argument(
-        "--round-seeds", type=int, help="fresh seeds per round (default 16)"
-    )
-    confirm_parser.add_argument(
-        "--max-seeds", type=int, help="seeds per candidate at most (default 64)"
+        "--max-seeds",
+        type=int,
+        help="seeds per candidate at most (default 64); on a race begun with a higher "
+        "ceiling-seeds, more than before extends it",
     )
     confirm_parser.add_argument(
         "--seeds", type=int, help="a fixed design instead: one round of this many seeds"
@@ -753,6 +775,17 @@ def build_parser() -> argparse.ArgumentParser:
     confirm_parser.add_argument("--metric", help="the race metric (default auc)")
     confirm_parser.add_argument(
         "--episodes", type=int, help="episodes per seed (default: the sweep's budget)"
+    )
+    confirm_parser.add_argument(
+        "--ceiling-seeds",
+        type=int,
+        help="spend α over this many seeds (default: max-seeds): a race started so can "
+        "later be extended with --max-seeds up to it",
+    )
+    confirm_parser.add_argument(
+        "--spending",
+        help="how each candidate's α is shared over the looks: obrien-fleming, pocock or "
+        "hsd:<gamma> (default hsd:-4, chosen by simulation: docs/race.md)",
     )
     confirm_parser.add_argument(
         "--adopt-code",

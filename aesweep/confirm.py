@@ -21,6 +21,7 @@ and only the runs in flight are run again. The sweep module runs the rounds on R
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -29,12 +30,23 @@ import numpy as np
 
 from aesweep import failpoints
 from aesweep.config import MAX_SEED, ConfigError, TrialConfig
-from aesweep.jsonio import json_safe, write_json_atomic
+from aesweep.jsonio import json_safe, read_json_settled, write_json_atomic
 from aesweep.metrics import METRIC_NAMES, compare_results
-from aesweep.race import DEFAULT_DELTA, alpha_each, decide_with_sequence, rule_fingerprint
+from aesweep.race import (
+    DEFAULT_DELTA,
+    DEFAULT_SPENDING,
+    MARGINAL_BELOW,
+    OBRIEN_FLEMING,
+    RULE_BATTERY,
+    STABILITY_SETS,
+    alpha_each,
+    decide_with_sequence,
+    rule_fingerprint,
+    verdict_stability,
+)
 from aesweep.registry import is_lower_better
 from aesweep.results import SweepError, baseline_key, ranked_trials, ranking
-from aesweep.space import ConfirmConfig, SweepSpec, build_confirm
+from aesweep.space import ConfirmConfig, SweepSpec, build_confirm, check_decidable
 from aesweep.store import AnyPath
 
 CONFIRM_DIR = "confirm"
@@ -66,10 +78,13 @@ class RaceSettings:
     delta: float
     metric: str
     episodes: int
+    spending: str = DEFAULT_SPENDING
+    ceiling_seeds: int = 0  # the seeds α is spent over; 0: max_seeds (resolve sets it)
 
     @property
     def rounds(self) -> int:
-        return self.max_seeds // self.round_seeds
+        """Rounds to draw seeds for: up to the ceiling, so an extension's are fresh too."""
+        return (self.ceiling_seeds or self.max_seeds) // self.round_seeds
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -84,6 +99,8 @@ FLAGS = {
     "delta": "--delta",
     "metric": "--metric",
     "episodes": "--episodes",
+    "spending": "--spending",
+    "ceiling_seeds": "--ceiling-seeds",
 }
 
 
@@ -102,12 +119,19 @@ def settings(spec: SweepSpec, overrides: dict[str, Any]) -> RaceSettings:
         base.pop("seeds", None)
     try:
         resolved = build_confirm({**base, **given}, spec.trial, "confirm")
+        check_decidable(resolved, planned_candidates(spec, resolved), "confirm")
     except ConfigError as err:
         key = err.path.removeprefix("confirm.")
         if key in given:
             raise ConfigError("", f"{FLAGS[key]}: {err.message}") from None
         raise
     return resolve(resolved, spec)
+
+
+def planned_candidates(spec: SweepSpec, config: ConfirmConfig) -> int:
+    """How many candidates the race will share α over (at most: fewer finished trials
+    than ``top`` give fewer, each with a larger share)."""
+    return (len(spec.candidates) if spec.is_race else config.top) * len(spec.scenarios)
 
 
 def resolve(config: ConfirmConfig, spec: SweepSpec) -> RaceSettings:
@@ -121,6 +145,8 @@ def resolve(config: ConfirmConfig, spec: SweepSpec) -> RaceSettings:
         delta=config.delta if config.delta is not None else DEFAULT_DELTA,
         metric=config.metric,
         episodes=config.episodes or spec.trial.budget.episodes,
+        spending=config.spending or DEFAULT_SPENDING,
+        ceiling_seeds=config.ceiling_seeds or max_seeds,
     )
 
 
@@ -129,8 +155,27 @@ def describe(plan: dict[str, Any]) -> str:
     return (
         f"{len(plan['candidates'])} candidate(s), rounds of {s['round_seeds']} fresh seeds up "
         f"to {s['max_seeds']} x {s['episodes']} episodes; {s['metric']} Δ, α {s['alpha']:g} "
-        f"in all, δ {s['delta']:g}"
+        f"in all, δ {s['delta']:g}, {plan_spending(plan)} spending"
     )
+
+
+def plan_ceiling(plan: dict[str, Any]) -> int:
+    """The seeds the plan spends α over: its ``ceiling_seeds``, or (a plan from before
+    ceilings, or none declared) its ``max_seeds``."""
+    s = plan["settings"]
+    return int(s.get("ceiling_seeds") or s["max_seeds"])
+
+
+def planned_rounds(plan: dict[str, Any]) -> int:
+    """The rounds the race runs unless decided first (to ``max_seeds``, not the ceiling)."""
+    s = plan["settings"]
+    return int(s["max_seeds"]) // int(s["round_seeds"])
+
+
+def plan_spending(plan: dict[str, Any]) -> str:
+    """The plan's spending function: a plan from before they could be chosen names none,
+    and raced under O'Brien–Fleming."""
+    return str(plan["settings"].get("spending", OBRIEN_FLEMING))
 
 
 def require_baseline(spec: SweepSpec) -> None:
@@ -156,27 +201,40 @@ def fresh_seeds(used: set[int], start: int, count: int) -> list[int]:
 
 
 def make_plan(
-    spec: SweepSpec, summary: dict[str, Any], race: RaceSettings, code: dict[str, Any]
+    spec: SweepSpec,
+    summary: dict[str, Any],
+    race: RaceSettings,
+    code: dict[str, Any],
+    earlier: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The race's plan: the top ``race.top`` finished trials *of each scenario* (a race
     spec: its candidates in every scenario), each against its own scenario's baseline;
-    every round's fresh trial seed; the code."""
+    every round's fresh trial seed; the code.
+
+    ``earlier``: the races already run under the same folder (:func:`earlier_races`):
+    their seeds are skipped too, so a race started again, or another race on the same
+    configs, never re-tests data already raced."""
     require_baseline(spec)
     chosen = listed_candidates(spec) if spec.is_race else top_trials(spec, summary, race.top)
     if not chosen:
         raise SweepError("no finished trial to confirm yet")
     used = {int(t["trial_config"]["seed"]) for t in summary["trials"]}
-    round_seeds = fresh_seeds(used, spec.trial.seed + FRESH_SEED_OFFSET, race.rounds)
-    searched_agents = {
+    taken_agents = {
         s for t in summary["trials"] for s in TrialConfig.from_dict(t["trial_config"]).seed_list
     }
+    for record in earlier or []:
+        used |= {int(seed) for seed in record["seeds"]}
+        taken_agents |= {
+            a for seed in record["seeds"] for a in _agents(int(seed), int(record["round_seeds"]))
+        }
+    round_seeds = fresh_seeds(used, spec.trial.seed + FRESH_SEED_OFFSET, race.rounds)
     race_agents: set[int] = set()
     for seed in round_seeds:
-        agents = set(
-            TrialConfig().with_overrides({"seed": seed, "seeds": race.round_seeds}).seed_list
-        )
-        if agents & (searched_agents | race_agents):  # cannot happen; guards the promise
-            raise SweepError("race seeds overlap the search's or an earlier round's seeds")
+        agents = _agents(seed, race.round_seeds)
+        if agents & (taken_agents | race_agents):  # cannot happen; guards the promise
+            raise SweepError(
+                "race seeds overlap the search's, an earlier race's or an earlier round's seeds"
+            )
         race_agents |= agents
     candidates = []
     for rank, trial in enumerate(chosen):
@@ -217,8 +275,14 @@ def make_plan(
         "settings": race.to_dict(),
         "alpha_each": each,
         "code": code,
+        "rule_battery": RULE_BATTERY,
         "rule_sha256": rule_fingerprint(
-            alpha=each, delta=race.delta, round_seeds=race.round_seeds, max_seeds=race.max_seeds
+            alpha=each,
+            delta=race.delta,
+            round_seeds=race.round_seeds,
+            max_seeds=race.ceiling_seeds or race.max_seeds,
+            spending=race.spending,
+            battery=RULE_BATTERY,
         ),
         "rounds": [{"round": r, "seed": seed} for r, seed in enumerate(round_seeds)],
         "candidates": candidates,
@@ -227,10 +291,47 @@ def make_plan(
     }
 
 
+def _agents(seed: int, seeds: int) -> set[int]:
+    """The agent seeds of a run of ``seeds`` seeds from trial seed ``seed``."""
+    return set(TrialConfig().with_overrides({"seed": seed, "seeds": seeds}).seed_list)
+
+
+RACES_DIR = "races"  # DIR/races/: every race's seeds, kept beside DIR/baselines/
+RACE_RECORD = ".race.json"
+
+
+def earlier_races(exp_dir: AnyPath) -> list[dict[str, Any]]:
+    """Every race recorded under ``exp_dir``'s folder (:func:`record_race`), this
+    sweep's own earlier ones too (a race folder moved away and started again)."""
+    folder = exp_dir.parent / RACES_DIR
+    if not folder.exists():
+        return []
+    paths: list[AnyPath] = sorted(folder.glob(f"*{RACE_RECORD}"), key=str)
+    return [json.loads(path.read_text()) for path in paths]
+
+
+def record_race(exp_dir: AnyPath, plan: dict[str, Any]) -> None:
+    """Keep the race's seeds under the folder, so that no later race takes them again.
+    Idempotent: a continue writes it again if a crash came between plan and record."""
+    seeds = [r["seed"] for r in plan["rounds"]]
+    digest = hashlib.sha256(json.dumps(seeds).encode()).hexdigest()[:12]
+    path = exp_dir.parent / RACES_DIR / f"{exp_dir.name}-{digest}{RACE_RECORD}"
+    if not path.exists():
+        record = {
+            "sweep": exp_dir.name,
+            "seeds": seeds,
+            "round_seeds": plan["settings"]["round_seeds"],
+        }
+        write_json_atomic(path, record)
+
+
 def top_trials(spec: SweepSpec, summary: dict[str, Any], top: int) -> list[dict[str, Any]]:
-    """The ``top`` finished trials of each scenario, in the sweep's ranking."""
+    """The ``top`` finished trials of each scenario, in the sweep's ranking: each ran its
+    whole budget (an ASHA-stopped trial's figures cover fewer episodes)."""
     # A duplicate repeats another trial's config: confirming it twice wastes a slot.
-    unique = [t for t in summary["trials"] if not t.get("duplicate_of")]
+    unique = [
+        t for t in summary["trials"] if not t.get("duplicate_of") and t.get("finished_budget", True)
+    ]
     chosen: list[dict[str, Any]] = []
     for index in range(len(spec.scenarios)):
         chosen += ranked_trials(spec, [t for t in unique if t["scenario"] == index])[:top]
@@ -278,11 +379,27 @@ def check_continue(
             f"{exp_dir / CONFIRM_FILE} away to race anew"
         )
     given = {k: v for k, v in overrides.items() if v is not None}
+    if "seeds" not in given and int(given.get("max_seeds", 0)) > plan["settings"]["max_seeds"]:
+        # More seeds for a race spent over a ceiling above them: an extension, valid
+        # up to the ceiling (docs/race.md); beyond it, α would be spent a second time.
+        wanted, ceiling = int(given.pop("max_seeds")), plan_ceiling(plan)
+        if wanted > ceiling:
+            raise SweepError(
+                f"--max-seeds {wanted}: {folder}'s race spends its α over {ceiling} seeds "
+                f"(its ceiling_seeds), so it cannot go past {ceiling}: more looks would "
+                "spend α again. Declare confirm.ceiling_seeds when a race starts to be able "
+                "to extend it; a new race takes fresh seeds"
+            )
     asked = settings(spec, given).to_dict() if given else {}
     # Only what the flags set: a restated flag is no change. ``seeds`` sets both ends.
     named = {"round_seeds", "max_seeds"} if "seeds" in given else set()
     named |= set(given) - {"seeds"}
-    differ = [f"{k} {asked[k]}" for k in sorted(named) if asked[k] != plan["settings"][k]]
+    recorded = {
+        **plan["settings"],
+        "spending": plan_spending(plan),
+        "ceiling_seeds": plan_ceiling(plan),
+    }
+    differ = [f"{k} {asked[k]}" for k in sorted(named) if asked[k] != recorded[k]]
     if differ:
         raise SweepError(
             f"{folder} already holds a race ({describe(plan)}), not {', '.join(differ)}: "
@@ -307,6 +424,21 @@ def check_continue(
         )
 
 
+def extended_plan(plan: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any] | None:
+    """The plan run to ``--max-seeds`` when that asks for more seeds than it has (and
+    :func:`check_continue` allowed it: at most its ceiling), else None. The extension's
+    rounds are the plan's own, drawn up to the ceiling when it began."""
+    wanted = overrides.get("max_seeds")
+    if wanted is None or overrides.get("seeds") is not None:
+        return None
+    s = plan["settings"]
+    if int(wanted) <= s["max_seeds"] or int(wanted) > plan_ceiling(plan):
+        return None
+    history = [*plan.get("extensions", []), {"from": s["max_seeds"], "to": int(wanted)}]
+    settings_ = {**s, "max_seeds": int(wanted), "ceiling_seeds": plan_ceiling(plan)}
+    return {**plan, "settings": settings_, "extensions": history}
+
+
 def plan_rule(plan: dict[str, Any]) -> str:
     """This install's :func:`aesweep.race.rule_fingerprint` at the plan's settings."""
     s = plan["settings"]
@@ -314,7 +446,9 @@ def plan_rule(plan: dict[str, Any]) -> str:
         alpha=plan["alpha_each"],
         delta=s["delta"],
         round_seeds=s["round_seeds"],
-        max_seeds=s["max_seeds"],
+        max_seeds=plan_ceiling(plan),
+        spending=plan_spending(plan),
+        battery=int(plan.get("rule_battery", 1)),  # a plan from before battery 2: 1
     )
 
 
@@ -349,12 +483,28 @@ def baseline_code(code: dict[str, Any]) -> dict[str, object]:
     }
 
 
-def pooled_code_change(plan: dict[str, Any], code: dict[str, Any] | None, where: str) -> str | None:
+def pooled_code_change(
+    plan: dict[str, Any], code: dict[str, Any] | None, where: str, baseline: bool = False
+) -> str | None:
     """One line when a kept run's ``code`` is neither the race's code nor one it adopted
-    from (:func:`adopt_code`), else None."""
-    if any(code == old["code"] for old in plan.get("code_history", [])):
+    from (:func:`adopt_code`), else None.
+
+    A ``baseline`` run's numbers come from the plain DQN's modules alone, the part of
+    the code its cache key holds (:func:`baseline_code`), so only that part must agree:
+    a baseline cached by a race under another autoencoder source is this race's too."""
+    codes = [plan["code"], *(old["code"] for old in plan.get("code_history", []))]
+    if baseline:
+        known = code is not None and all(k in code for k in _BASELINE_CODE_KEYS)
+        if known and any(baseline_code(code) == baseline_code(c) for c in codes):  # type: ignore[arg-type]
+            return None
+        change = code_change(plan["code"], code, where)
+        return f"{change} in the baseline's own code" if change else None
+    if any(code == c for c in codes[1:]):
         return None
     return code_change(plan["code"], code, where)
+
+
+_BASELINE_CODE_KEYS = ("baseline_source_sha256", "libraries", "cpu_capability")
 
 
 def adoption_checks(
@@ -537,7 +687,8 @@ def saved_runs(
             failed[path.name.removesuffix(".failed.json")] = json.loads(path.read_text())["reason"]
             continue
         run = json.loads(path.read_text())
-        change = pooled_code_change(plan, run.get("code"), f"{path}")
+        is_baseline = run.get("arm") == "baseline"
+        change = pooled_code_change(plan, run.get("code"), f"{path}", baseline=is_baseline)
         if change:
             raise SweepError(f"{change}; it cannot be pooled with the race's")
         results[path.stem] = run
@@ -555,7 +706,10 @@ def load_rounds(exp_dir: AnyPath, plan: dict[str, Any]) -> list[dict[str, Any]]:
         if record.get("round") != r or record.get("seed") != plan["rounds"][r]["seed"]:
             raise SweepError(f"{path}: not this race's round {r} (its seed is not the plan's)")
         for name, run in record["runs"].items():
-            change = pooled_code_change(plan, run.get("code"), f"{path}'s {name}")
+            is_baseline = run.get("arm") == "baseline"
+            change = pooled_code_change(
+                plan, run.get("code"), f"{path}'s {name}", baseline=is_baseline
+            )
             if change:
                 raise SweepError(f"{change}; it cannot be pooled with the race's")
         out.append(record)
@@ -573,10 +727,10 @@ def round_results(
     if not round_dir.exists():
         return results, failed
     for trial_dir in sorted((p for p in round_dir.iterdir() if p.is_dir()), key=str):
-        params_file = trial_dir / "params.json"
-        if not params_file.exists():
+        params = read_json_settled(trial_dir / "params.json")  # Tune rewrites it in place
+        if params is None:
             continue
-        name = json.loads(params_file.read_text()).get("run")
+        name = params.get("run")
         if skip and name in skip:
             continue
         finals: list[AnyPath] = sorted(trial_dir.glob("checkpoint_*/result.json"), key=str)
@@ -658,16 +812,26 @@ def race_state(
         settings_ = {
             "alpha": plan["alpha_each"],
             "round_seeds": s["round_seeds"],
-            "max_seeds": s["max_seeds"],
+            "max_seeds": plan_ceiling(plan),  # α is spent over the ceiling
+            "spending": plan_spending(plan),
         }
         decision, sequence = decide_with_sequence(deltas, delta=s["delta"], **settings_)
         verdict = "failed" if failure else decision.verdict
+        # A decided verdict that other, equally valid reference sets do not give owes
+        # itself to the one that ships: marked marginal wherever it is shown.
+        stability = (
+            verdict_stability(deltas, delta=s["delta"], **settings_)
+            if verdict in ("better", "worse", "equivalent")
+            else None
+        )
         row = {k: v for k, v in candidate.items() if k != "run"}
         row |= {
             "run": name,
             "verdict": verdict,
             "failure": failure,
             "decision": decision.to_dict(),
+            "stability": stability,
+            "marginal": stability is not None and stability < MARGINAL_BELOW,
             "seeds": len(deltas),
             "rounds": rounds_run,
             "deltas": deltas,
@@ -705,21 +869,17 @@ def race_state(
     for rank, row in enumerate(ranked):
         row["rank_confirmed"] = rank + 1
     better = [r for r in ranked if r["verdict"] == "better"]
-    # With none decided better: the best point estimate among those not decided worse
-    # (nor failed), by mean Δ alone; with none such, no best (the race found none).
-    estimates = sorted(
-        (r for r in ranked if r["verdict"] in ("equivalent", "undecided") and r["seeds"]),
-        key=lambda r: (-r["decision"]["mean"], *order(r)[2:]),
-    )
-    best = better[0] if better else (estimates[0] if estimates else None)
+    # Only a candidate decided better is a best: with none, the largest mean Δ would be
+    # the winner's-curse pick the race exists to avoid (best.yaml is then the baseline).
+    best = better[0] if better else None
     live = [r["run"] for r in ranked if r["live"]]
-    finished = not live or len(rounds) >= len(plan["rounds"])
+    finished = not live or len(rounds) >= planned_rounds(plan)
     return {
         "format": PLAN_FORMAT,
         "settings": s,
         "alpha_each": plan["alpha_each"],
         "rounds_done": len(rounds),
-        "rounds_planned": len(plan["rounds"]),
+        "rounds_planned": planned_rounds(plan),
         "round_seeds": [r["seed"] for r in plan["rounds"][: len(rounds)]],
         "finished": finished,
         "live": [] if finished else live,
@@ -787,11 +947,33 @@ def verdict_text(row: dict[str, Any], delta: float) -> str:
     """A candidate's decision in words, as status and report show it."""
     if row["verdict"] == "failed":
         return f"failed: {row['failure']}"
-    if row["verdict"] == "equivalent":
-        return f"equivalent (no effect larger than ±{delta:g})"
     if row["verdict"] == "undecided" and row["live"]:
         return "racing"
-    return row["verdict"]
+    text = row["verdict"]
+    if row["verdict"] == "equivalent":
+        text = f"equivalent (no effect larger than ±{delta:g})"
+    if row.get("marginal"):
+        text += (
+            f", marginal: only {100 * row['stability']:.0f} % of {STABILITY_SETS} other sign-flip "
+            "sets give it"
+        )
+    return text
+
+
+def level_text(confirmation: dict[str, Any]) -> str:
+    """The level of the sequences shown: each candidate's is 1 − α/m; only all m together
+    are a 1 − α family (Bonferroni), so "a 95 % sequence" would overstate each one's width."""
+    each, alpha = confirmation["alpha_each"], confirmation["settings"]["alpha"]
+    m = len(confirmation["candidates"])
+    if m <= 1:
+        return f"{_percent(1 - each)} sequence"
+    return f"{_percent(1 - each)} sequence each ({_percent(1 - alpha)} for all {m} at once)"
+
+
+def _percent(level: float) -> str:
+    """95 %, 99.3 %: whole when it is, else to one decimal."""
+    percent = 100 * level
+    return f"{percent:.0f} %" if abs(percent - round(percent)) < 1e-9 else f"{percent:.1f} %"
 
 
 def bounds_text(decision: dict[str, Any], delta: float | None = None, digits: int = 1) -> str:
@@ -802,6 +984,8 @@ def bounds_text(decision: dict[str, Any], delta: float | None = None, digits: in
     mean = decision.get("mean")
     if mean is None:
         return "-"
+    if decision.get("empty"):  # not certainty: no centre fits every look (race.Look)
+        return f"{mean:+.{digits}f} [empty: no one shift fits every round's Δ]"
     edges = (0.0,) if delta is None else (0.0, -delta, delta)
 
     def num(v: float | None, sign: str) -> str:
@@ -815,3 +999,55 @@ def bounds_text(decision: dict[str, Any], delta: float | None = None, digits: in
     return (
         f"{mean:+.{digits}f} [{num(decision.get('lower'), '−')}, {num(decision.get('upper'), '+')}]"
     )
+
+
+@dataclass(frozen=True)
+class BestChoice:
+    """What best.yaml holds: a trial config, the header that says why, and whose it is."""
+
+    config: dict[str, Any]
+    header: str
+    trial_id: str  # "baseline" when no candidate was decided better
+
+
+def best_choice(
+    spec: SweepSpec, confirmation: dict[str, Any] | None, searched_best: dict[str, Any] | None
+) -> BestChoice | None:
+    """best.yaml's config: a raced candidate decided better; else, in a race, the
+    baseline's config, its header listing every candidate's decision and bounds; with no
+    race, the search's best trial. None: nothing to write (no trial finished, or a
+    confirmation from before the race, which chose best.yaml itself)."""
+    if confirmation is not None and is_race(confirmation):
+        s = confirmation["settings"]
+        if confirmation["best"] is not None:
+            best = confirmation["best"]
+            figure = (
+                f"{s['metric']} Δ {bounds_text(best['decision'], s['delta'])} on {best['seeds']} "
+                f"fresh seeds ({level_text(confirmation)})"
+            )
+            where = "listed" if best.get("source") == "spec" else "searched rank"
+            header = (
+                f"# decided better than the baseline in the race of sweep {spec.name!r}: trial "
+                f"{best['trial_id']} ({where} {best['rank_searched']}), {figure}\n"
+            )
+            return BestChoice(best["trial_config"], header, str(best["trial_id"]))
+        state = "in the race" if confirmation["finished"] else "so far"
+        sigma = spec.scenarios[0]
+        config = spec.scenario_trial(sigma).with_overrides({"arm": "baseline"}).to_dict()
+        lines = [
+            f"# the baseline (σ_env {sigma:g}): no candidate decided better than it {state} "
+            f"(sweep {spec.name!r}; {s['metric']} Δ [bounds], {level_text(confirmation)}, "
+            f"δ {s['delta']:g}):"
+        ]
+        for row in confirmation["candidates"]:
+            lines.append(
+                f"#   {row['trial_id']}: {verdict_text(row, s['delta'])}, "
+                f"{bounds_text(row['decision'], s['delta'])}, {row['seeds']} seeds"
+            )
+        return BestChoice(config, "\n".join(lines) + "\n", "baseline")
+    if confirmation is not None:
+        return None  # a confirmation from before the race chose best.yaml: keep its choice
+    if searched_best is None:
+        return None
+    header = f"# best trial of sweep {spec.name!r}: {searched_best['trial_id']}\n"
+    return BestChoice(searched_best["trial_config"], header, str(searched_best["trial_id"]))

@@ -57,3 +57,27 @@ def write_yaml_atomic(path: AnyPath, data: Any, header: str = "") -> None:
     import yaml
 
     write_text_atomic(path, header + yaml.safe_dump(data, sort_keys=False))
+
+
+# Tune's driver copies its trial files (params.json among them) over the experiment
+# folder's again and again while a sweep runs, with no rename: a reader can catch one
+# half-copied. The copy takes milliseconds, so a reader tries again a few times.
+_SETTLE_TRIES = 20
+_SETTLE_WAIT_S = 0.05
+
+
+def read_json_settled(path: AnyPath) -> Any:
+    """``path``'s JSON, read again while it is being rewritten in place (empty or cut
+    short); None if it never parses or is gone. For files another process rewrites
+    without an atomic rename; aesweep's own files are written atomically."""
+    import time
+
+    for attempt in range(_SETTLE_TRIES):
+        try:
+            return json.loads(path.read_text())
+        except FileNotFoundError:
+            return None
+        except ValueError:
+            if attempt + 1 < _SETTLE_TRIES:
+                time.sleep(_SETTLE_WAIT_S)
+    return None

@@ -57,23 +57,44 @@ VERDICTS: tuple[Verdict, ...] = ("better", "worse", "equivalent", "undecided")
 
 DEFAULT_ALPHA = 0.05
 DEFAULT_DELTA = 20.0  # AUC points (mean return per episode) on LunarLander
-DEFAULT_ROUND_SEEDS = 16
+DEFAULT_ROUND_SEEDS = 8  # new races' (with DEFAULT_SPENDING); decide's own stays 16
 DEFAULT_MAX_SEEDS = 64
+
+# How the looks share α (:func:`spending`). A plan that names none began under O'Brien–
+# Fleming, the only one before spending functions could be chosen, and keeps it.
+OBRIEN_FLEMING = "obrien-fleming"
+POCOCK = "pocock"
+HSD_PREFIX = "hsd:"  # Hwang–Shih–DeCani, "hsd:<gamma>"
+# New races' spending and round size, chosen by simulation (benchmarks/race_spending.py,
+# docs/race.md): of the designs within 2 points of O'Brien–Fleming's power at +δ, the
+# one of fewest expected seeds over true Δ in {−2δ, −δ, 0, +δ, +2δ}. The functions
+# below default to O'Brien–Fleming, the rule every race before it raced under.
+DEFAULT_SPENDING = "hsd:-4"
+SPENDINGS_SIMULATED = (OBRIEN_FLEMING, POCOCK, "hsd:-1", "hsd:-2", "hsd:-4")
 
 REFERENCE_ROWS = 4000  # B: the observed signs and 3,999 seeded random sign flips
 _STREAM = zlib.crc32(b"aesweep.race.signs")  # the flips' entropy, fixed: decide is pure
+# Sums of flipped Δ within this (relative to the data's scale) of the observed one are
+# ties, never rejected above it: the same sum in another order differs in its last bits.
+TIE_TOLERANCE = 1e-12
 _BISECTIONS = 30  # halvings of each bound's bracket, after the grid
 _GRID = 128  # grid points over a look's data range (± its spread), for the hull
 
 
 @dataclass(frozen=True)
 class Look:
-    """The sequence after one round: ``seeds`` differences, their mean and bounds."""
+    """The sequence after one round: ``seeds`` differences, their mean and bounds.
+
+    ``empty``: no centre μ fits every look so far (bounds None). The set only shrinks,
+    so it stays empty. Under a shift model that happens only when the true centre was
+    rejected (probability ≤ α); more often it says the model fails: the rounds' Δ are
+    not one distribution shifted (a skewed Δ, or rounds that disagree)."""
 
     seeds: int
     mean: float
-    lower: float
-    upper: float
+    lower: float | None
+    upper: float | None
+    empty: bool = False
 
 
 @dataclass(frozen=True)
@@ -90,6 +111,7 @@ class Decision:
     upper: float | None
     seeds: int
     mean: float | None = None
+    empty: bool = False  # the sequence was empty there (:class:`Look`)
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -98,6 +120,7 @@ class Decision:
             "upper": self.upper,
             "seeds": self.seeds,
             "mean": self.mean,
+            "empty": self.empty,
         }
 
 
@@ -106,32 +129,69 @@ def alpha_each(alpha: float, candidates: int) -> float:
     return alpha / max(1, candidates)
 
 
-def spending(t: np.ndarray | float, alpha: float) -> np.ndarray:
-    """Lan–DeMets O'Brien–Fleming-type two-sided α spent by information fraction t."""
-    z = stats.norm.ppf(1 - alpha / 2)
+def check_spending(kind: str) -> str:
+    """``kind`` if it names a spending function :func:`spending` knows, else ValueError."""
+    if kind in (OBRIEN_FLEMING, POCOCK):
+        return kind
+    if kind.startswith(HSD_PREFIX):
+        try:
+            gamma = float(kind.removeprefix(HSD_PREFIX))
+        except ValueError:
+            gamma = math.nan
+        if math.isfinite(gamma) and gamma != 0:
+            return kind
+    raise ValueError(
+        f"spending must be {OBRIEN_FLEMING!r}, {POCOCK!r} or 'hsd:<gamma>' (Hwang–Shih–DeCani, "
+        f"gamma a nonzero number, e.g. 'hsd:-2'), got {kind!r}"
+    )
+
+
+def spending(t: np.ndarray | float, alpha: float, kind: str = OBRIEN_FLEMING) -> np.ndarray:
+    """Two-sided α spent by information fraction t (α(1) = α), Lan–DeMets style.
+
+    - ``obrien-fleming``: α(t) = 2 − 2Φ(z_{1−α/2} / √t): almost nothing early.
+    - ``pocock``: α(t) = α·ln(1 + (e − 1)·t): evenly, so clear cases stop early.
+    - ``hsd:γ`` (Hwang, Shih & DeCani 1990): α(t) = α·(1 − e^{−γt}) / (1 − e^{−γ}):
+      γ = 1 is near Pocock, γ = −4 near O'Brien–Fleming.
+    """
+    kind = check_spending(kind)
     t = np.asarray(t, dtype=np.float64)
-    return np.asarray(2 - 2 * stats.norm.cdf(z / np.sqrt(np.maximum(t, 1e-300))))
+    if kind == OBRIEN_FLEMING:  # as before other functions could be chosen, to the bit
+        z = stats.norm.ppf(1 - alpha / 2)
+        return np.asarray(2 - 2 * stats.norm.cdf(z / np.sqrt(np.maximum(t, 1e-300))))
+    if kind == POCOCK:
+        return np.asarray(alpha * np.log1p((math.e - 1) * t))
+    gamma = float(kind.removeprefix(HSD_PREFIX))
+    return np.asarray(alpha * np.expm1(-gamma * t) / math.expm1(-gamma))
 
 
 @functools.lru_cache(maxsize=16)
 def reference_signs(max_seeds: int) -> np.ndarray:
     """(B, max_seeds) signs: row 0 all +1 (the data as observed), then seeded flips."""
-    rng = np.random.default_rng(np.random.SeedSequence([_STREAM, max_seeds]))
-    signs = rng.choice(np.array([-1.0, 1.0]), size=(REFERENCE_ROWS, max_seeds))
-    signs[0] = 1.0
+    signs = seeded_signs([_STREAM, max_seeds], max_seeds)
     signs.setflags(write=False)
     return signs
 
 
+def seeded_signs(entropy: Sequence[int], max_seeds: int) -> np.ndarray:
+    """A reference set of B rows from ``entropy``: row 0 all +1, then random flips. The
+    shipped one is :func:`reference_signs`; others, from other entropy, are as valid."""
+    rng = np.random.default_rng(np.random.SeedSequence(list(entropy)))
+    signs = rng.choice(np.array([-1.0, 1.0]), size=(REFERENCE_ROWS, max_seeds))
+    signs[0] = 1.0
+    return signs
+
+
 @functools.lru_cache(maxsize=256)
-def spent_rows(looks: int, alpha: float) -> tuple[int, ...]:
+def spent_rows(looks: int, alpha: float, kind: str = OBRIEN_FLEMING) -> tuple[int, ...]:
     """How many of the B reference rows may be rejected by each look: ⌊α(t)·B⌋."""
     if looks < 1:
         raise ValueError("a race needs at least one look")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     fractions = np.arange(1, looks + 1) / looks
-    return tuple(int(v) for v in np.floor(spending(fractions, alpha) * REFERENCE_ROWS + 1e-9))
+    spent = spending(fractions, alpha, kind)
+    return tuple(int(v) for v in np.floor(spent * REFERENCE_ROWS + 1e-9))
 
 
 def first_rejection(
@@ -141,18 +201,20 @@ def first_rejection(
     round_seeds: int,
     max_seeds: int,
     signs: np.ndarray | None = None,
+    spending: str = OBRIEN_FLEMING,
 ) -> np.ndarray:
     """Per row of ``data`` (shape (R, n), each a race's Δ − μ in seed order), the first
     look (0-based) at which "symmetric about 0" is rejected; −1 if at none of the
     complete looks. Vectorised over rows: R races, or R values of μ for one race.
 
     ``signs``: another (B, max_seeds) reference set than :func:`reference_signs`' (to
-    see how much a verdict owes to the one set that ships); row 0 must be all +1."""
+    see how much a verdict owes to the one set that ships); row 0 must be all +1.
+    ``spending``: how the looks share α (:func:`spending`)."""
     check_design(round_seeds, max_seeds)
     rows, n = data.shape
     max_looks = max_seeds // round_seeds
     count = min(n // round_seeds, max_looks)
-    allowed = spent_rows(max_looks, alpha)
+    allowed = spent_rows(max_looks, alpha, spending)
     if signs is None:
         signs = reference_signs(max_seeds)
     elif signs.shape != (REFERENCE_ROWS, max_seeds) or not np.all(signs[0] == 1.0):
@@ -176,7 +238,7 @@ def first_rejection(
         cut = order[np.arange(rows), kth]
         cut = np.where(room > 0, cut, np.inf)
         # Rows equal to the observed up to rounding count as ties, never as below it.
-        scale = np.max(np.abs(data[:, : block.stop]), axis=1) * (block.stop + 1) * 1e-12
+        scale = np.max(np.abs(data[:, : block.stop]), axis=1) * (block.stop + 1) * TIE_TOLERANCE
         hit = alive & (stat > (cut + scale)[:, None])
         rejected += hit.sum(axis=1)
         alive &= ~hit
@@ -199,6 +261,7 @@ def verdicts(
     round_seeds: int,
     max_seeds: int,
     signs: np.ndarray | None = None,
+    spending: str = OBRIEN_FLEMING,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per row of ``data`` (R races, Δ in seed order): the verdict (an index into
     :data:`VERDICTS`) and the look (0-based; −1: none) it came at. The one rule that
@@ -207,7 +270,8 @@ def verdicts(
     ``better``/``worse``: μ = 0 rejected, by the sign of the mean at that look.
     ``equivalent``: μ = −δ rejected with the mean above −δ and μ = +δ rejected with the
     mean below +δ, both by that look. The first look with a verdict decides; at one look
-    with both, better or worse comes first. ``signs``: as for :func:`first_rejection`.
+    with both, better or worse comes first. ``signs``, ``spending``: as for
+    :func:`first_rejection`.
     """
     rows, n = data.shape
     count = min(n // round_seeds, max_seeds // round_seeds)
@@ -220,7 +284,12 @@ def verdicts(
 
     def rejected_at(mu: float) -> np.ndarray:
         first = first_rejection(
-            data - mu, alpha=alpha, round_seeds=round_seeds, max_seeds=max_seeds, signs=signs
+            data - mu,
+            alpha=alpha,
+            round_seeds=round_seeds,
+            max_seeds=max_seeds,
+            signs=signs,
+            spending=spending,
         )
         return np.where(first >= 0, first, never)
 
@@ -244,9 +313,10 @@ def looks(
     deltas: Sequence[float] | np.ndarray,
     *,
     alpha: float,
-    round_seeds: int = DEFAULT_ROUND_SEEDS,
+    round_seeds: int = 16,
     max_seeds: int = DEFAULT_MAX_SEEDS,
     delta: float | None = None,
+    spending: str = OBRIEN_FLEMING,
 ) -> list[Look]:
     """The sequence after every complete round of ``deltas`` (in seed order): its mean
     and the hull [lower, upper] of the values μ not rejected at any look so far.
@@ -270,15 +340,23 @@ def looks(
     def accepted_by(mu: np.ndarray, look: int) -> np.ndarray:
         head = x[: (look + 1) * round_seeds]  # later looks cannot change "rejected by j"
         first = first_rejection(
-            head[None, :] - mu[:, None], alpha=alpha, round_seeds=round_seeds, max_seeds=max_seeds
+            head[None, :] - mu[:, None],
+            alpha=alpha,
+            round_seeds=round_seeds,
+            max_seeds=max_seeds,
+            spending=spending,
         )
         return np.asarray(first < 0)
 
     means = _means(x[None, :], round_seeds, count)[0]
     out = []
     lower, upper = -math.inf, math.inf
+    empty = False
     for j in range(count):
         head = x[: (j + 1) * round_seeds]
+        if empty:  # a set that only shrinks stays empty
+            out.append(Look((j + 1) * round_seeds, float(means[j]), None, None, empty=True))
+            continue
         if math.isfinite(lower) and math.isfinite(upper):
             span = (lower, upper)  # this look's set lies inside the last one's
         else:
@@ -289,8 +367,8 @@ def looks(
             grid = grid[(grid >= lower) & (grid <= upper)]
         ok = accepted_by(grid, j)
         if not ok.any():  # no centre fits every look so far: the set is empty
-            lower = upper = float(means[j])
-            out.append(Look((j + 1) * round_seeds, float(means[j]), lower, upper))
+            empty = True
+            out.append(Look((j + 1) * round_seeds, float(means[j]), None, None, empty=True))
             continue
         first_ok = int(np.argmax(ok))
         last_ok = len(ok) - 1 - int(np.argmax(ok[::-1]))
@@ -326,8 +404,9 @@ def decide(
     *,
     alpha: float = DEFAULT_ALPHA,
     delta: float = DEFAULT_DELTA,
-    round_seeds: int = DEFAULT_ROUND_SEEDS,
+    round_seeds: int = 16,
     max_seeds: int = DEFAULT_MAX_SEEDS,
+    spending: str = OBRIEN_FLEMING,
 ) -> Decision:
     """The verdict on per-seed paired differences ``deltas`` (seed order, Δ > 0 better).
 
@@ -336,10 +415,15 @@ def decide(
     the rule :func:`simulate` measures. ``lower``/``upper``: the sequence's hull at that
     look (:func:`looks`). ``alpha`` is this candidate's error rate (a family of m
     candidates: :func:`alpha_each`); ``delta`` the equivalence margin, in the metric's
-    units. Pure: the same inputs, the same output.
+    units; ``spending`` how the looks share α. Pure: the same inputs, the same output.
     """
     return decide_with_sequence(
-        deltas, alpha=alpha, delta=delta, round_seeds=round_seeds, max_seeds=max_seeds
+        deltas,
+        alpha=alpha,
+        delta=delta,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        spending=spending,
     )[0]
 
 
@@ -348,21 +432,36 @@ def decide_with_sequence(
     *,
     alpha: float = DEFAULT_ALPHA,
     delta: float = DEFAULT_DELTA,
-    round_seeds: int = DEFAULT_ROUND_SEEDS,
+    round_seeds: int = 16,
     max_seeds: int = DEFAULT_MAX_SEEDS,
+    spending: str = OBRIEN_FLEMING,
 ) -> tuple[Decision, list[Look]]:
     """:func:`decide`, and the sequence after every look (for status and plots)."""
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
     x = _checked(deltas)
-    sequence = looks(x, alpha=alpha, round_seeds=round_seeds, max_seeds=max_seeds, delta=delta)
+    sequence = looks(
+        x,
+        alpha=alpha,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        delta=delta,
+        spending=spending,
+    )
     if not sequence:
         return Decision("undecided", None, None, 0, None), sequence
     verdict, at = verdicts(
-        x[None, :], alpha=alpha, delta=delta, round_seeds=round_seeds, max_seeds=max_seeds
+        x[None, :],
+        alpha=alpha,
+        delta=delta,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        spending=spending,
     )
     look = sequence[int(at[0])] if at[0] >= 0 else sequence[-1]
-    decision = Decision(VERDICTS[int(verdict[0])], look.lower, look.upper, look.seeds, look.mean)
+    decision = Decision(
+        VERDICTS[int(verdict[0])], look.lower, look.upper, look.seeds, look.mean, look.empty
+    )
     return decision, sequence
 
 
@@ -376,6 +475,99 @@ def check_design(round_seeds: int, max_seeds: int) -> None:
         )
 
 
+# How much a verdict owes to the one reference set that ships: the share of other seeded
+# sets under which the same data get the same verdict. Below MARGINAL_BELOW, status,
+# report and summary.json call the verdict marginal (docs/race.md).
+STABILITY_SETS = 200
+MARGINAL_BELOW = 0.9
+_STABILITY_STREAM = zlib.crc32(b"aesweep.race.stability")
+
+
+def verdict_stability(
+    deltas: Sequence[float] | np.ndarray,
+    *,
+    alpha: float,
+    delta: float,
+    round_seeds: int,
+    max_seeds: int,
+    spending: str = OBRIEN_FLEMING,
+    sets: int = STABILITY_SETS,
+) -> float:
+    """The share of ``sets`` other seeded reference sets (B rows each, like the shipped
+    one, none of them it) under which ``deltas`` get the verdict the shipped set gives,
+    at any look. Each set is as valid as the shipped one; a verdict that many of them
+    do not give sits on a boundary and owes itself to the set. Pure, and cached."""
+    x = _checked(deltas)
+    return _stability(
+        tuple(float(v) for v in x), alpha, delta, round_seeds, max_seeds, spending, sets
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _stability(
+    x: tuple[float, ...],
+    alpha: float,
+    delta: float,
+    round_seeds: int,
+    max_seeds: int,
+    spending: str,
+    sets: int,
+) -> float:
+    data = np.asarray(x)[None, :]
+
+    def verdict(signs: np.ndarray | None) -> int:
+        found, _ = verdicts(
+            data,
+            alpha=alpha,
+            delta=delta,
+            round_seeds=round_seeds,
+            max_seeds=max_seeds,
+            signs=signs,
+            spending=spending,
+        )
+        return int(found[0])
+
+    shipped = verdict(None)
+    same = 0
+    for k in range(sets):
+        same += int(verdict(seeded_signs([_STABILITY_STREAM, max_seeds, k], max_seeds)) == shipped)
+    return same / sets
+
+
+def can_decide(
+    *, alpha: float, round_seeds: int, max_seeds: int, spending: str, seeds: int | None = None
+) -> bool:
+    """Whether the design can reach any verdict: the most extreme data there are (every
+    seed's Δ of one sign, magnitudes all alike but distinct) rejected at some look.
+
+    A sign-flip test on n seeds cannot reach a level below 2 / 2^n, and the reference
+    rows whose signs agree with the data's on every seed tie with it, so a small race at
+    a small α can never reject anything: it would run to ``max_seeds`` for nothing.
+    ``seeds``: where the race stops, when α is spent over more (``max_seeds``, the
+    ceiling an extension may reach).
+    """
+    extreme = 1.0 + np.arange(seeds or max_seeds) * 1e-6  # all positive, no two alike
+    first = first_rejection(
+        extreme[None, :],
+        alpha=alpha,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        spending=spending,
+    )
+    return bool(first[0] >= 0)
+
+
+def smallest_deciding_max_seeds(
+    *, alpha: float, round_seeds: int, spending: str, limit: int
+) -> int | None:
+    """The fewest seeds (whole rounds, up to ``limit``) with which a race in rounds of
+    ``round_seeds`` at ``alpha`` can decide anything; None if none up to ``limit``."""
+    for max_seeds in range(round_seeds, limit + 1, round_seeds):
+        if can_decide(alpha=alpha, round_seeds=round_seeds, max_seeds=max_seeds, spending=spending):
+            return max_seeds
+    return None
+
+
 def simulate(
     draw: np.ndarray,
     *,
@@ -384,6 +576,7 @@ def simulate(
     round_seeds: int,
     max_seeds: int,
     chunk: int = 250,
+    spending: str = OBRIEN_FLEMING,
 ) -> dict[str, np.ndarray]:
     """Many races at once, ended as :func:`decide` ends them (the same :func:`verdicts`):
     ``draw`` has shape (races, max_seeds). Per race, the verdict (an index into
@@ -394,7 +587,12 @@ def simulate(
     for start in range(0, draw.shape[0], chunk):
         part = slice(start, start + chunk)
         v, at = verdicts(
-            draw[part], alpha=alpha, delta=delta, round_seeds=round_seeds, max_seeds=max_seeds
+            draw[part],
+            alpha=alpha,
+            delta=delta,
+            round_seeds=round_seeds,
+            max_seeds=max_seeds,
+            spending=spending,
         )
         verdict[part] = v
         used[part] = np.where(at >= 0, (at + 1) * round_seeds, max_seeds)
@@ -404,23 +602,62 @@ def simulate(
 # A fixed battery of paired differences, far below 0 to far above, at the real spread.
 _RULE_BATTERY_SEED = 20261217
 _RULE_BATTERY_CENTRES = (-60.0, -27.0, 0.0, 27.0, 60.0)
+# Battery 2 adds rows with ties, which the five continuous rows of battery 1 almost
+# surely lack, so a change in how ties or the tolerance are treated shows: two-point
+# ±c rows (every flip's |sum| ties with many others), values on a coarse grid with many
+# zeros (both arms censored alike), and ±c with c not a binary fraction (the same sum
+# in another order differs in its last bits: the tolerance decides). A plan records its
+# battery; one that records none was fingerprinted with battery 1 and keeps it.
+RULE_BATTERY = 2
+_TIED_CENTRES = (-27.0, 0.0, 27.0)
 
 
-@functools.lru_cache(maxsize=8)
-def rule_fingerprint(*, alpha: float, delta: float, round_seeds: int, max_seeds: int) -> str:
+def _battery(version: int, max_seeds: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(_RULE_BATTERY_SEED)
+    noise = rng.normal(0.0, 40.0, size=(len(_RULE_BATTERY_CENTRES), max_seeds))
+    rows = [row + centre for centre, row in zip(_RULE_BATTERY_CENTRES, noise, strict=True)]
+    if version == 1:
+        return rows
+    if version != 2:
+        raise ValueError(f"unknown rule battery {version}")
+    tied = np.random.default_rng([_RULE_BATTERY_SEED, 2])
+    for centre in _TIED_CENTRES:
+        signs = tied.choice(np.array([-1.0, 1.0]), size=max_seeds)
+        rows.append(centre + 50.0 * signs)  # two-point: ties everywhere
+        grid = 10.0 * np.round(tied.normal(0.0, 4.0, size=max_seeds))
+        grid[tied.random(max_seeds) < 0.4] = 0.0  # censored alike: Δ exactly 0
+        rows.append(centre + grid)
+        rows.append(centre + 27.3 * signs + 0.1 * tied.choice(np.array([-1.0, 1.0]), max_seeds))
+    return rows
+
+
+@functools.lru_cache(maxsize=16)
+def rule_fingerprint(
+    *,
+    alpha: float,
+    delta: float,
+    round_seeds: int,
+    max_seeds: int,
+    spending: str = OBRIEN_FLEMING,
+    battery: int = 1,
+) -> str:
     """SHA-256 of what this code's rule decides, look by look, on a fixed battery of
     paired differences, at a race's settings.
 
     A race pools its looks under one rule: a continue whose rule decides otherwise (an
-    edit of the test, the spending or the reference rows) must be refused, while an edit
-    that leaves every decision and bound as it was need not be.
+    edit of the test, the spending, the ties or the reference rows) must be refused,
+    while an edit that leaves every decision and bound as it was need not be.
+    ``battery``: the plan's (:data:`RULE_BATTERY` for new plans; 1 before ties were in).
     """
-    rng = np.random.default_rng(_RULE_BATTERY_SEED)
-    noise = rng.normal(0.0, 40.0, size=(len(_RULE_BATTERY_CENTRES), max_seeds))
     out = []
-    for centre, row in zip(_RULE_BATTERY_CENTRES, noise, strict=True):
+    for row in _battery(battery, max_seeds):
         decision, sequence = decide_with_sequence(
-            row + centre, alpha=alpha, delta=delta, round_seeds=round_seeds, max_seeds=max_seeds
+            row,
+            alpha=alpha,
+            delta=delta,
+            round_seeds=round_seeds,
+            max_seeds=max_seeds,
+            spending=spending,
         )
         out.append(
             [decision.verdict, decision.seeds]

@@ -26,6 +26,7 @@ from aesweep import results
 from aesweep.confirm import (
     bounds_text,
     is_race,
+    level_text,
     load_confirmation,
     load_plan,
     load_rounds,
@@ -463,7 +464,7 @@ def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
         f"{s['episodes']} episodes ({state}: {confirmation['rounds_done']} of "
         f"{confirmation['rounds_planned']} rounds). Δ = {metric} of the candidate − the "
         f"baseline's on the same seed (> 0 better), with its anytime-valid "
-        f"{1 - s['alpha']:.0%} confidence sequence: α {s['alpha']:g} over all "
+        f"{level_text(confirmation)}: α {s['alpha']:g} over all "
         f"{len(confirmation['candidates'])} candidates ({confirmation['alpha_each']:.3g} "
         f"each); equivalent means no effect larger than ±{s['delta']:g} "
         "(docs/race.md in the aesweep repository says what a decision means). The best of many "
@@ -552,7 +553,7 @@ def _race_plots(
     ax.set_xlabel("seeds (paired with the baseline)")
     ax.set_ylabel(f"{s['metric']} Δ (candidate − baseline)")
     ax.set_title(
-        f"the race: mean Δ and its {1 - s['alpha']:.0%} sequence (bars: where bounded); "
+        f"the race: mean Δ and its {level_text(confirmation)} (bars: where bounded); "
         f"dotted: ±δ = {s['delta']:g}",
         fontsize=9,
     )

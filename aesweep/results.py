@@ -19,7 +19,7 @@ import aesweep
 from aesweep import lease
 from aesweep.config import ConfigError, TrialConfig
 from aesweep.fingerprint import baseline_fingerprint
-from aesweep.jsonio import write_json_atomic
+from aesweep.jsonio import read_json_settled, write_json_atomic
 from aesweep.metrics import (
     METRIC_NAMES,
     ArmSeeds,
@@ -157,10 +157,9 @@ def _trial_rows(exp_dir: AnyPath, index: int, baseline: bool = False) -> list[di
         return []
     rows = []
     for trial_dir in sorted(p for p in scenario_dir.iterdir() if p.is_dir()):
-        params_file = trial_dir / "params.json"
-        if not params_file.exists():
+        params = read_json_settled(trial_dir / "params.json")
+        if params is None:  # not written yet (or never whole): the trial shows later
             continue
-        params = json.loads(params_file.read_text())
         if bool(params.get(BASELINE_PARAM)) != baseline:
             continue  # the baseline's own trial: in the cache and the baselines section
         reports = []

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
+from aesweep import race
 from aesweep.config import (
     MAX_EPISODES,
     MAX_SEEDS,
@@ -165,16 +166,22 @@ class ConfirmConfig:
     """Race the top configs of each scenario against its baseline on fresh seeds
     (``aesweep confirm``): rounds of ``round_seeds`` seeds up to ``max_seeds``, each
     candidate decided by an anytime-valid 1 − α sequence (α over all candidates) with
-    equivalence margin ``delta``. ``seeds``: a fixed design, one round of that many."""
+    equivalence margin ``delta``; ``spending`` shares each candidate's α over the looks
+    (``aesweep.race.spending``; None: the default). ``seeds``: a fixed design, one round
+    of that many."""
 
     top: int = field(default=3, metadata=_size(100))
-    round_seeds: int = field(default=16, metadata=_size(MAX_SEEDS, low=2))
+    round_seeds: int = field(default=race.DEFAULT_ROUND_SEEDS, metadata=_size(MAX_SEEDS, low=2))
     max_seeds: int = field(default=64, metadata=_size(MAX_RACE_SEEDS, low=2))
     alpha: float = field(default=0.05, metadata=_rules(in_open(0.0, 0.5)))
     delta: float | None = field(default=None, metadata=_rules(greater_than(0.0)))
     metric: str = "auc"
     episodes: int | None = field(default=None, metadata=_size(MAX_EPISODES))  # None: budget
     seeds: int | None = field(default=None, metadata=_size(MAX_SEEDS, low=2))
+    spending: str | None = None
+    # The seeds α is spent over (None: max_seeds). Above max_seeds, the race can later be
+    # extended up to it (``aesweep confirm DIR --max-seeds N``) and stay valid.
+    ceiling_seeds: int | None = field(default=None, metadata=_size(MAX_RACE_SEEDS, low=2))
 
 
 def build_confirm(data: Any, trial: TrialConfig, path: str = "confirm") -> ConfirmConfig:
@@ -208,17 +215,35 @@ def build_confirm(data: Any, trial: TrialConfig, path: str = "confirm") -> Confi
             f"{path}.max_seeds",
             f"must be a multiple of round_seeds ({confirm.round_seeds}), got {confirm.max_seeds}",
         )
-    if confirm.seeds is None and confirm.max_seeds // confirm.round_seeds > MAX_RACE_LOOKS:
+    if confirm.ceiling_seeds is not None:
+        if confirm.seeds is not None:
+            raise ConfigError(
+                f"{path}.ceiling_seeds",
+                "a fixed design (seeds) has one look: it cannot be extended",
+            )
+        if confirm.ceiling_seeds < confirm.max_seeds or confirm.ceiling_seeds % confirm.round_seeds:
+            raise ConfigError(
+                f"{path}.ceiling_seeds",
+                f"must be a multiple of round_seeds ({confirm.round_seeds}) and at least "
+                f"max_seeds ({confirm.max_seeds}), got {confirm.ceiling_seeds}",
+            )
+    horizon = confirm.ceiling_seeds or confirm.max_seeds
+    if confirm.seeds is None and horizon // confirm.round_seeds > MAX_RACE_LOOKS:
         raise ConfigError(
             f"{path}.max_seeds",
             f"must be at most {MAX_RACE_LOOKS} rounds of round_seeds ({confirm.round_seeds}), "
-            f"got {confirm.max_seeds // confirm.round_seeds} rounds",
+            f"got {horizon // confirm.round_seeds} rounds",
         )
     if confirm.metric == "eval_return" and trial.metrics.eval_episodes == 0:
         raise ConfigError(
             f"{path}.metric",
             "eval_return needs evaluation episodes; metrics.eval_episodes is 0",
         )
+    if confirm.spending is not None:
+        try:
+            race.check_spending(confirm.spending)
+        except ValueError as err:
+            raise ConfigError(f"{path}.spending", str(err)) from None
     if confirm.episodes is not None and confirm.episodes < trial.metrics.window:
         raise ConfigError(
             f"{path}.episodes",
@@ -336,7 +361,17 @@ def check_name(name: str, where: str) -> str:
             f"invalid experiment name {name!r}: use letters, digits, '_', '-', '.' "
             "(no path separators, no '..')",
         )
+    if name in SHARED_FOLDERS:
+        raise ConfigError(
+            where,
+            f"{name!r} is the folder every sweep under the storage path shares "
+            f"({', '.join(SHARED_FOLDERS)}): choose another name",
+        )
     return name
+
+
+# Folders beside the sweeps under a storage path: the baseline cache and every race's seeds.
+SHARED_FOLDERS = ("baselines", "races")
 
 
 def _trial_field_paths() -> set[str]:
@@ -644,6 +679,9 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         if isinstance(data.get("confirm"), dict) and "top" in data["confirm"]:
             raise ConfigError("confirm.top", "a race spec races every candidate: drop `top`")
         confirm = confirm or build_confirm({}, trial)
+    if confirm is not None:
+        raced = (len(candidates) if candidates else confirm.top) * len(scenarios)
+        check_decidable(confirm, raced, "confirm")
 
     counts = {}
     for key, default, low, high in (
@@ -671,6 +709,68 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         max_failures=counts["max_failures"],
         confirm=confirm,
         candidates=candidates,
+    )
+
+
+def check_decidable(confirm: ConfirmConfig, candidates: int, path: str) -> None:
+    """Refuse a race that could never decide anything: each of ``candidates`` gets
+    α / m, and a sign-flip test on few seeds cannot reach a small level
+    (:func:`aesweep.race.can_decide`). The error names the fewest seeds that could."""
+    round_seeds = confirm.seeds or confirm.round_seeds
+    max_seeds = confirm.seeds or confirm.max_seeds
+    horizon = confirm.ceiling_seeds or max_seeds
+    each = confirm.alpha / max(1, candidates)
+    spending = confirm.spending or race.DEFAULT_SPENDING
+    if race.can_decide(
+        alpha=each, round_seeds=round_seeds, max_seeds=horizon, spending=spending, seeds=max_seeds
+    ):
+        return
+    key = "seeds" if confirm.seeds else "max_seeds"
+    if confirm.seeds:  # a fixed design is one round: the fewest seeds in it
+        fewest = next(
+            (
+                n
+                for n in range(2, MAX_SEEDS + 1)
+                if race.can_decide(alpha=each, round_seeds=n, max_seeds=n, spending=spending)
+            ),
+            None,
+        )
+    elif confirm.ceiling_seeds:  # α spent over the ceiling: the fewest seeds to stop at
+        fewest = next(
+            (
+                n
+                for n in range(round_seeds, horizon + 1, round_seeds)
+                if race.can_decide(
+                    alpha=each,
+                    round_seeds=round_seeds,
+                    max_seeds=horizon,
+                    spending=spending,
+                    seeds=n,
+                )
+            ),
+            None,
+        )
+    else:
+        fewest = race.smallest_deciding_max_seeds(
+            alpha=each, round_seeds=round_seeds, spending=spending, limit=MAX_RACE_SEEDS
+        )
+    if fewest is not None:
+        could = f"the smallest {key} that could is {fewest}"
+    elif each * race.REFERENCE_ROWS < 1:
+        could = (
+            f"nor can any: {each:.3g} is below 1/{race.REFERENCE_ROWS}, the finest level of "
+            f"the test's {race.REFERENCE_ROWS} sign flips; raise alpha or race fewer candidates"
+        )
+    else:
+        limit = horizon if confirm.ceiling_seeds else MAX_RACE_SEEDS
+        could = f"no {key} up to {limit if key == 'max_seeds' else MAX_SEEDS} could"
+    raise ConfigError(
+        f"{path}.{key}",
+        f"{max_seeds} seeds"
+        + (f" (α spent over {horizon})" if confirm.ceiling_seeds else "")
+        + f" can never decide anything at α {confirm.alpha:g} over {candidates} "
+        f"candidate(s) ({each:.3g} each): a sign-flip test on n seeds cannot reach a level "
+        f"below 2/2^n; {could}",
     )
 
 

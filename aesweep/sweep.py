@@ -383,64 +383,17 @@ def censored_objective_note(spec: SweepSpec, summary: dict[str, Any]) -> str | N
 
 
 def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
-    """summary.json and best.yaml: a candidate the race decided better once there is one;
-    else the race's best point estimate, marked undecided; else the search's best."""
+    """summary.json and best.yaml (:func:`aesweep.confirm.best_choice`): a candidate the
+    race decided better; else, in a race, the baseline; else the search's best."""
     spec = load_experiment_spec(exp_dir)
     summary = summarize(exp_dir)
     confirmation = confirm.load_confirmation(exp_dir)
     summary["confirmed"] = confirmation
     write_json_atomic(exp_dir / SUMMARY_FILE, summary)
-    raced = confirmation is not None and confirm.is_race(confirmation)
-    best = confirmation.get("best") if confirmation and raced else None
-    if confirmation and best is not None:
-        write_yaml_atomic(
-            exp_dir / BEST_FILE, best["trial_config"], header=best_header(spec, confirmation)
-        )
-    elif confirmation is not None and not raced:
-        pass  # a confirmation from before the race chose best.yaml: keep its choice
-    elif confirmation and confirmation["finished"] and summary["best"] is not None:
-        counts = confirmation["verdict_counts"]
-        write_yaml_atomic(
-            exp_dir / BEST_FILE,
-            summary["best"]["trial_config"],
-            header=(
-                f"# not confirmed: the race decided no candidate better than the baseline "
-                f"({counts['worse']} worse, {counts['failed']} failed); this is the search's "
-                f"best trial of sweep {spec.name!r}, {summary['best']['trial_id']}\n"
-            ),
-        )
-    elif summary["best"] is not None:
-        write_yaml_atomic(
-            exp_dir / BEST_FILE,
-            summary["best"]["trial_config"],
-            header=f"# best trial of sweep {spec.name!r}: {summary['best']['trial_id']}\n",
-        )
+    choice = confirm.best_choice(spec, confirmation, summary["best"])
+    if choice is not None:
+        write_yaml_atomic(exp_dir / BEST_FILE, choice.config, header=choice.header)
     return summary
-
-
-def best_header(spec: SweepSpec, confirmation: dict[str, Any]) -> str:
-    """best.yaml's first lines: what the race said of this config."""
-    best, s = confirmation["best"], confirmation["settings"]
-    figure = (
-        f"{s['metric']} Δ {confirm.bounds_text(best['decision'], s['delta'])} "
-        f"on {best['seeds']} fresh seeds "
-        f"(α {s['alpha']:g} over {len(confirmation['candidates'])} candidates)"
-    )
-    if confirmation["best_decided"]:
-        return (
-            f"# decided better than the baseline in the race of sweep {spec.name!r}: trial "
-            f"{best['trial_id']} ({_rank_words(best)}), {figure}\n"
-        )
-    state = "so far" if not confirmation["finished"] else "in the race"
-    return (
-        f"# undecided: no candidate decided better than the baseline {state} (sweep "
-        f"{spec.name!r}); this is the best point estimate, trial {best['trial_id']}, {figure}\n"
-    )
-
-
-def _rank_words(row: dict[str, Any]) -> str:
-    where = "listed" if row.get("source") == "spec" else "searched rank"
-    return f"{where} {row['rank_searched']}"
 
 
 def run_confirm(
@@ -468,8 +421,16 @@ def run_confirm(
     code = code_fingerprint(spec.trial.scenario.backend)
     if plan is None:
         race = confirm.settings(spec, overrides)
-        plan = confirm.make_plan(spec, summarize(exp_dir), race, code)
+        earlier = confirm.earlier_races(exp_dir)
+        plan = confirm.make_plan(spec, summarize(exp_dir), race, code, earlier)
         write_json_atomic(folder / confirm.PLAN_FILE, plan)
+        if earlier:
+            say(
+                f"confirm: {len(earlier)} earlier race(s) under {exp_dir.parent} "
+                f"({', '.join(sorted({e['sweep'] for e in earlier}))}): their seeds are "
+                "skipped, so this race's data are fresh"
+            )
+    confirm.record_race(exp_dir, plan)
     confirm.check_continue(exp_dir, spec, plan, overrides, code, adopting=adopt_code)
     if "rule_sha256" not in plan:  # a plan from before rules were recorded: from now on
         plan = {**plan, "rule_sha256": confirm.plan_rule(plan)}
@@ -478,11 +439,22 @@ def run_confirm(
             f"confirm: the plan recorded no race rule; it records this install's now "
             f"({plan['rule_sha256'][:12]}), and a continue under another is refused"
         )
+    extended = confirm.extended_plan(plan, overrides)
+    if extended is not None:  # check_continue allowed it: within the plan's ceiling
+        plan = extended
+        write_json_atomic(folder / confirm.PLAN_FILE, plan)
+        say(
+            f"confirm: extended to {plan['settings']['max_seeds']} seeds, within the "
+            f"{confirm.plan_ceiling(plan)} its α is spent over"
+        )
     if adopt_code and plan["code"] != code:
         plan = _adopt_code(spec, exp_dir, plan, code, say)
     cache = BaselineCache(exp_dir.parent / "baselines")
     rounds = confirm.load_rounds(exp_dir, plan)
-    say(f"confirm: {confirm.describe(plan)}; {len(rounds)} of {len(plan['rounds'])} rounds done")
+    say(
+        f"confirm: {confirm.describe(plan)}; {len(rounds)} of {confirm.planned_rounds(plan)} "
+        "rounds done"
+    )
     state = confirm.race_state(spec, plan, rounds)
     write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)  # `status` shows the race at once
     while not state["finished"]:
@@ -586,7 +558,14 @@ def _run_round(
         }
         write_json_atomic(lineup_file, lineup)
     names, keys = lineup["runs"], lineup["keys"]
-    cached = {n: hit for n in lineup["cached"] if (hit := cache.get(keys[n])) is not None}
+    # A cached baseline gets the code check a fresh result gets: one computed under
+    # other baseline code (a foreign or stale cache entry) is run again here instead.
+    cached = {
+        n: hit
+        for n in lineup["cached"]
+        if (hit := cache.get(keys[n])) is not None
+        and confirm.pooled_code_change(plan, hit.get("code"), n, baseline=True) is None
+    }
     folder = exp_dir / confirm.CONFIRM_DIR
     # Runs kept as they finished: a round continued elsewhere (no Tune folder of it
     # there) runs only the others; here, Tune's restored experiment knows them finished.
@@ -599,7 +578,7 @@ def _run_round(
     ]
     uncached = [n for n in lineup["cached"] if n not in cached]  # the cache lost them
     say(
-        f"confirm: round {index + 1} of {len(plan['rounds'])} (trial seed {seed}): "
+        f"confirm: round {index + 1} of {confirm.planned_rounds(plan)} (trial seed {seed}): "
         f"{len(names) - len(keys)} candidate(s), {len(keys)} baseline(s), {len(cached)} cached"
     )
     configs = {n: confirm.run_config(plan, n, index).to_dict() for n in names}
@@ -640,7 +619,9 @@ def _run_round(
         if name not in results:
             continue
         result = results[name]
-        change = confirm.pooled_code_change(plan, result.get("code"), f"round {index + 1}'s {name}")
+        change = confirm.pooled_code_change(
+            plan, result.get("code"), f"round {index + 1}'s {name}", baseline=name in keys
+        )
         if change:
             raise SweepError(f"{change}; its result is not pooled with the race's")
         record["runs"][name] = confirm.small_result(result)

@@ -1,8 +1,9 @@
 # Smoke sweep: does the whole machine work? Random search over the latent size and λ,
 # 2 seeds x 40 episodes per trial, 4 trials two at a time, with the paired baseline, then
-# the top 2 raced against the baseline on fresh seeds: rounds of 2 seeds, up to 6.
-# Far too short for results (a sign-flip test on 6 seeds cannot decide at α 0.025 each,
-# so both end undecided); it shows the whole machine working. `make run` runs it.
+# the top 2 raced against the baseline on fresh seeds: rounds of 4 seeds, up to 8.
+# Far too short for results (40 episodes; the first round's 4 seeds cannot decide at
+# α 0.025 each, the second's 8 can only on a clear case); it shows the whole machine
+# working. `make run` runs it.
 name: smoke
 seeds: 2
 scenario: {env_id: LunarLander-v3, obs_noise_std: 0.01}
@@ -14,6 +15,6 @@ space:
   ae.contractive_lambda: {type: float, low: 1.0e-6, high: 1.0e-2, log: true}
 search: {sampler: random, num_samples: 4, max_concurrent: 2, seed: 0}
 objective: {metric: auc, mode: max}
-confirm: {top: 2, round_seeds: 2, max_seeds: 6}
+confirm: {top: 2, round_seeds: 4, max_seeds: 8}
 baseline: true
 report_every: 10

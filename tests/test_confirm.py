@@ -30,13 +30,13 @@ metrics: {window: 2, eval_episodes: 1}
 space:
   ae.latent_dim: {type: int, low: 1, high: 8}
 scenarios: [0.01, 0.05]
-confirm: {top: 2, round_seeds: 2, max_seeds: 6}
+confirm: {top: 2, round_seeds: 2, max_seeds: 8}
 """
 
 
 ONE_SCENARIO = SPEC.replace("scenarios: [0.01, 0.05]", "scenarios: [0.01]")
 # Rounds of 8 up to 24: enough seeds for a clear Δ to be decided at the second look.
-DECIDABLE = ONE_SCENARIO.replace("round_seeds: 2, max_seeds: 6", "round_seeds: 8, max_seeds: 24")
+DECIDABLE = ONE_SCENARIO.replace("round_seeds: 2, max_seeds: 8", "round_seeds: 8, max_seeds: 24")
 
 
 def make_spec(tmp_path: Path, text: str = SPEC) -> SweepSpec:
@@ -109,8 +109,8 @@ def test_candidates_are_the_top_of_each_scenario_on_fresh_disjoint_seeds(tmp_pat
     assert plan["alpha_each"] == pytest.approx(0.05 / 4)
     # Three rounds, each a fresh trial seed, none of the search's, no agent shared.
     seeds = [r["seed"] for r in plan["rounds"]]
-    assert len(seeds) == 3 and len(set(seeds)) == 3 and not set(seeds) & set(range(5))
-    agents = [set(confirm.run_config(plan, "candidate-0", r).seed_list) for r in range(3)]
+    assert len(seeds) == 4 and len(set(seeds)) == 4 and not set(seeds) & set(range(5))
+    agents = [set(confirm.run_config(plan, "candidate-0", r).seed_list) for r in range(4)]
     searched = {
         s
         for t in summary(spec)["trials"]
@@ -162,7 +162,8 @@ def test_ties_are_broken_by_the_stated_second_metric(tmp_path: Path) -> None:
     state = confirm.race_state(spec, plan, rounds)
     assert state["ranking"][2] == "episodes_to_threshold Δ mean desc"
     assert [row["trial_id"] for row in state["candidates"]] == ["c", "b"]
-    assert state["best"]["trial_id"] == "c" and not state["best_decided"]
+    # Ranked first is not a best: only a candidate decided better is one (issue 28, 5c).
+    assert state["best"] is None and not state["best_decided"]
 
 
 def test_a_failed_candidate_is_decided_failed_and_the_race_goes_on(tmp_path: Path) -> None:
@@ -177,24 +178,26 @@ def test_a_failed_candidate_is_decided_failed_and_the_race_goes_on(tmp_path: Pat
     assert "DivergenceError" in row["candidate-1"]["failure"]
     assert state["live"] == ["candidate-0"] and not state["finished"]
     assert confirm.round_runs(plan, state["live"]) == ["candidate-0", "baseline-0"]
-    # Two more rounds of candidate-0 alone end the race; the failure stays.
-    rounds += race_rounds(spec, plan, metrics, count=3)[1:]
+    # Three more rounds of candidate-0 alone end the race; the failure stays.
+    rounds += race_rounds(spec, plan, metrics, count=4)[1:]
     for record in rounds[1:]:
         record["runs"].pop("candidate-1", None)
     state = confirm.race_state(spec, plan, rounds)
     assert state["finished"] and state["live"] == []
     assert {r["run"]: r["verdict"] for r in state["candidates"]} == {
-        "candidate-0": "undecided",  # 6 seeds cannot decide at α 0.025
+        # 8 seeds, each +2: only the 2 of 2^8 sign patterns alike tie with them, so
+        # better at α 0.025 at the last look (at 6 seeds, 2 of 2^6 are too many)
+        "candidate-0": "better",
         "candidate-1": "failed",
     }
-    assert state["candidates"][0]["seeds"] == 6 and state["candidates"][0]["deltas"] == [2.0] * 6
+    assert state["candidates"][0]["seeds"] == 8 and state["candidates"][0]["deltas"] == [2.0] * 8
     cost = state["cost"]
-    assert cost["seeds"] == 3 * 4 and cost["fixed_design_seeds"] == 3 * 6
+    assert cost["seeds"] == 4 * 4 and cost["fixed_design_seeds"] == 3 * 8
 
 
 def test_a_min_metric_is_signed_so_that_positive_is_better(tmp_path: Path) -> None:
     text = ONE_SCENARIO.replace(
-        "max_seeds: 6}", "max_seeds: 6, metric: episodes_to_threshold, delta: 50}"
+        "max_seeds: 8}", "max_seeds: 8, metric: episodes_to_threshold, delta: 50}"
     )
     spec = make_spec(tmp_path, text)
     plan = plan_for(spec)
@@ -326,7 +329,7 @@ def test_a_continue_under_another_decision_rule_is_refused(
     older = {k: v for k, v in plan.items() if k != "rule_sha256"}
     confirm.check_continue(exp, spec, older, {}, code)
     # A rule that spends all of α at the first look decides otherwise.
-    spend_all = lambda t, alpha: np.full_like(np.asarray(t, dtype=float), alpha)  # noqa: E731
+    spend_all = lambda t, alpha, kind: np.full_like(np.asarray(t, dtype=float), alpha)  # noqa: E731
     monkeypatch.setattr(race, "spending", spend_all)
     race.rule_fingerprint.cache_clear()
     race.spent_rows.cache_clear()
@@ -343,8 +346,10 @@ def test_a_continue_under_another_decision_rule_is_refused(
 def test_other_settings_for_a_started_race_are_refused(tmp_path: Path) -> None:
     spec = make_spec(tmp_path)
     exp = write_sweep(tmp_path, plan_for(spec))
-    proc = aesweep("confirm", str(exp), "--max-seeds", "8", cwd=tmp_path)
+    proc = aesweep("confirm", str(exp), "--round-seeds", "4", cwd=tmp_path)
     assert proc.returncode == 2 and "already holds a race" in proc.stderr, proc.stderr
+    more = aesweep("confirm", str(exp), "--max-seeds", "10", cwd=tmp_path)  # no ceiling
+    assert more.returncode == 2 and "cannot go past 8" in more.stderr, more.stderr
     bad = aesweep("confirm", str(exp), "--round-seeds", "3", "--max-seeds", "8", cwd=tmp_path)
     assert bad.returncode == 2, bad.stderr
     assert bad.stderr.strip() == (
@@ -354,16 +359,18 @@ def test_other_settings_for_a_started_race_are_refused(tmp_path: Path) -> None:
 
 def test_flags_resolve_over_the_spec(tmp_path: Path) -> None:
     spec = make_spec(tmp_path)
-    race = confirm.settings(spec, {"alpha": 0.1, "seeds": 4})
-    assert (race.round_seeds, race.max_seeds, race.rounds, race.alpha) == (4, 4, 1, 0.1)
+    race = confirm.settings(spec, {"alpha": 0.1, "seeds": 8})
+    assert (race.round_seeds, race.max_seeds, race.rounds, race.alpha) == (8, 8, 1, 0.1)
     assert confirm.settings(spec, {}).to_dict() == {
         "top": 2,
         "round_seeds": 2,
-        "max_seeds": 6,
+        "max_seeds": 8,
         "alpha": 0.05,
         "delta": 20.0,
         "metric": "auc",
         "episodes": 10,
+        "spending": confirm.DEFAULT_SPENDING,
+        "ceiling_seeds": 8,
     }
 
 
@@ -416,9 +423,9 @@ def test_restated_flags_continue_and_a_foreign_round_file_is_refused(tmp_path: P
     plan = plan_for(spec)
     exp = write_sweep(tmp_path, plan)
     code = plan["code"]
-    confirm.check_continue(exp, spec, plan, {"max_seeds": 6, "top": 2}, code)  # no change
+    confirm.check_continue(exp, spec, plan, {"max_seeds": 8, "top": 2}, code)  # no change
     with pytest.raises(SweepError, match="already holds a race"):
-        confirm.check_continue(exp, spec, plan, {"max_seeds": 8}, code)
+        confirm.check_continue(exp, spec, plan, {"round_seeds": 4}, code)
     record = race_rounds(spec, plan, {"candidate-0": {}, "baseline-0": {}}, count=1)[0]
     record["seed"] += 1  # another race's round 0
     (exp / "confirm" / "rounds").mkdir()
@@ -458,9 +465,11 @@ def test_a_race_spec_races_each_candidate_in_every_scenario(tmp_path: Path) -> N
     metrics |= {"baseline-0": {"auc": [0.0] * 8}, "baseline-1": {"auc": [0.0] * 8}}
     state = confirm.race_state(spec, plan, race_rounds(spec, plan, metrics, 3))
     assert state["best"]["trial_id"] == "big-s0" and state["best_decided"]
-    from aesweep.sweep import best_header
-
-    assert "trial big-s0 (listed 2)" in best_header(spec, state)
+    choice = confirm.best_choice(spec, state, None)
+    assert choice is not None and choice.trial_id == "big-s0"
+    assert "trial big-s0 (listed 2)" in choice.header and choice.header.startswith(
+        "# decided better"
+    )
 
 
 def test_a_bad_flag_is_refused_before_ray_starts(tmp_path: Path) -> None:
@@ -507,5 +516,188 @@ def test_the_committed_study_race_reproduces_from_its_rounds() -> None:
         for edge in ("lower", "upper"):
             assert got[edge] == pytest.approx(row["decision"][edge], abs=1e-9)
     order = [r["trial_id"] for r in state["candidates"]]
-    assert order[0] == state["best"]["trial_id"] == "paper-latent-4"
+    assert order[0] == "paper-latent-4" and state["best"] is None  # none decided better
     assert order[-1] == "paper-latent-12"  # worse: last
+
+
+# ---------------------------------------------------------------------------
+# Defects found by a review and a new user (issue 28, item 6), and best.yaml (5c)
+
+
+def test_a_baseline_cached_under_another_autoencoder_source_pools(tmp_path: Path) -> None:
+    """A baseline's numbers come from the plain DQN's modules alone (its cache key holds
+    only their code): one cached by a race under another autoencoder source is pooled;
+    one under other baseline code is refused, by the same check a fresh result gets."""
+    spec = make_spec(tmp_path, ONE_SCENARIO)
+    plan = plan_for(spec)
+    exp = write_sweep(tmp_path, plan)
+    metrics = {"candidate-0": {}, "candidate-1": {}, "baseline-0": {}}
+    (record,) = race_rounds(spec, plan, metrics, count=1)
+    for run in record["runs"].values():
+        run["code"] = plan["code"]
+    other_ae = {**plan["code"], "source_sha256": "e" * 64}  # another race's AE code
+    record["runs"]["baseline-0"] = {**record["runs"]["baseline-0"], "code": other_ae}
+    (exp / "confirm" / "rounds").mkdir()
+    (exp / "confirm" / "rounds" / "round-0.json").write_text(json.dumps(record))
+    assert len(confirm.load_rounds(exp, plan)) == 1
+    # The candidate's own code must be the race's: its AE source is in its numbers.
+    record["runs"]["candidate-0"]["code"] = other_ae
+    (exp / "confirm" / "rounds" / "round-0.json").write_text(json.dumps(record))
+    with pytest.raises(SweepError, match="ran under other code"):
+        confirm.load_rounds(exp, plan)
+    record["runs"]["candidate-0"]["code"] = plan["code"]
+    other_dqn = {**plan["code"], "baseline_source_sha256": "d" * 64}
+    record["runs"]["baseline-0"]["code"] = other_dqn
+    (exp / "confirm" / "rounds" / "round-0.json").write_text(json.dumps(record))
+    with pytest.raises(SweepError, match="in the baseline's own code"):
+        confirm.load_rounds(exp, plan)
+
+
+def race_spec_state(tmp_path: Path, candidate_auc: float) -> tuple[SweepSpec, dict[str, Any]]:
+    """A finished race of RACE_SPEC's four candidates, each at ``candidate_auc`` against
+    a baseline at 0 on every seed."""
+    spec = make_spec(tmp_path, RACE_SPEC)
+    plan = confirm.make_plan(spec, {"trials": []}, confirm.settings(spec, {}), code_fingerprint())
+    metrics = {c["run"]: {"auc": [candidate_auc + i for i in range(8)]} for c in plan["candidates"]}
+    metrics |= {"baseline-0": {"auc": [0.0] * 8}, "baseline-1": {"auc": [0.0] * 8}}
+    return spec, confirm.race_state(spec, plan, race_rounds(spec, plan, metrics, 3))
+
+
+def test_best_yaml_is_the_baseline_when_nothing_is_decided_better(tmp_path: Path) -> None:
+    spec, state = race_spec_state(tmp_path, -60.0)
+    assert state["finished"] and {r["verdict"] for r in state["candidates"]} == {"worse"}
+    choice = confirm.best_choice(spec, state, None)
+    assert choice is not None and choice.trial_id == "baseline"
+    assert choice.config["arm"] == "baseline" and choice.config["scenario"]["obs_noise_std"] == 0.01
+    header = choice.header.splitlines()
+    assert header[0].startswith("# the baseline (σ_env 0.01): no candidate decided better")
+    # Every candidate's decision and bounds, one line each.
+    assert sorted(line.split(":")[0] for line in header[1:]) == [
+        "#   big-s0",
+        "#   big-s1",
+        "#   small-s0",
+        "#   small-s1",
+    ]
+    assert all(": worse, " in line and line.endswith(" 24 seeds") for line in header[1:])
+
+
+def test_an_earlier_rounds_best_yaml_does_not_outlive_a_race_where_all_end_worse(
+    tmp_path: Path,
+) -> None:
+    """A race spec whose every candidate ends worse used to leave an earlier best.yaml in
+    place (there was no searched best to write instead)."""
+    from aesweep.sweep import write_outputs
+
+    _, state = race_spec_state(tmp_path, -60.0)
+    exp = tmp_path / "res" / "listed"
+    exp.mkdir(parents=True)
+    (exp / "spec.yaml").write_text(RACE_SPEC)
+    (exp / "best.yaml").write_text("# an earlier round's pick\narm: ae\n")
+    (exp / "confirm.json").write_text(json.dumps(state))
+    write_outputs(exp)
+    text = (exp / "best.yaml").read_text()
+    assert text.startswith("# the baseline") and "arm: baseline" in text
+
+
+def test_a_new_race_in_the_same_folder_takes_fresh_seeds(tmp_path: Path) -> None:
+    """The same race spec raced again (a new name, or its confirm folder moved away) got
+    the same seeds, and so re-tested the same baselines; a race spec's plan checked
+    nothing, having no searched trials. Every race's seeds are now kept under DIR/races/
+    and skipped by the next."""
+    spec = make_spec(tmp_path, RACE_SPEC)
+    first_dir = tmp_path / "res" / "listed"
+    first_dir.mkdir(parents=True)
+    settings = confirm.settings(spec, {})
+    first = confirm.make_plan(spec, {"trials": []}, settings, code_fingerprint())
+    confirm.record_race(first_dir, first)
+    confirm.record_race(first_dir, first)  # idempotent: one record
+    earlier = confirm.earlier_races(tmp_path / "res" / "again")
+    assert [e["sweep"] for e in earlier] == ["listed"]
+    second = confirm.make_plan(spec, {"trials": []}, settings, code_fingerprint(), earlier)
+    old = {r["seed"] for r in first["rounds"]}
+    new = {r["seed"] for r in second["rounds"]}
+    assert len(new) == len(old) == 3 and not old & new
+    agents = [
+        set(confirm.run_config(plan, "baseline-0", r).seed_list)
+        for plan in (first, second)
+        for r in range(3)
+    ]
+    assert not set().union(*agents[:3]) & set().union(*agents[3:])
+    # Another folder knows nothing of it: the same spec there gets the first race's seeds.
+    assert confirm.earlier_races(tmp_path / "elsewhere" / "listed") == []
+
+
+def test_the_race_takes_only_trials_that_ran_their_whole_budget(tmp_path: Path) -> None:
+    spec = make_spec(tmp_path, ONE_SCENARIO)
+    trials = summary(spec)["trials"]
+    for t in trials:
+        t["finished_budget"] = t["trial_id"] != "b"  # b: stopped early by ASHA
+    chosen = [t["trial_id"] for t in confirm.top_trials(spec, {"trials": trials}, 2)]
+    assert chosen == ["c", "a"]
+
+
+def test_the_docs_state_each_sequences_own_level() -> None:
+    """Each candidate's sequence is a 1 − α/m one; only all m together hold at 1 − α.
+    docs/results.md headed the study's bounds "[95 % sequence]", the family's level."""
+    root = Path(__file__).parent.parent
+    stored = json.loads((root / "docs/results/study/race/confirm.json").read_text())
+    level = confirm.level_text(stored)
+    assert level == "99.3 % sequence each (95 % for all 7 at once)"
+    results = (root / "docs/results.md").read_text()
+    (heading,) = [line for line in results.splitlines() if line.startswith("| candidate |")][:1]
+    assert "99.3 % sequence" in heading and "[95 % sequence]" not in results
+
+
+def test_a_verdict_that_owes_itself_to_the_flip_set_is_marked_marginal_by_the_race() -> None:
+    """The study's paper latent 2 was called equivalent under the shipped reference set
+    and undecided under most others (a hand-written caveat in docs/results.md). The race
+    now says so itself: its state marks it marginal, and the text status shows says why."""
+    exp = location(str(Path(__file__).parent.parent / "docs/results/study/race"), "DIR")
+    plan = json.loads((exp / "confirm" / "plan.json").read_text())
+    state = confirm.race_state(load_experiment_spec(exp), plan, confirm.load_rounds(exp, plan))
+    rows = {r["trial_id"]: r for r in state["candidates"]}
+    assert {name for name, row in rows.items() if row["marginal"]} == {"paper-latent-2"}
+    latent_2 = rows["paper-latent-2"]
+    assert 0.25 < latent_2["stability"] < 0.55  # 39.5 % of 1,000 sets in the study's check
+    assert (
+        rows["paper-latent-12"]["stability"] == 1.0 and rows["paper-latent-4"]["stability"] is None
+    )
+    text = confirm.verdict_text(latent_2, 27.0)
+    assert text.startswith("equivalent (no effect larger than ±27), marginal: only")
+    assert "of 200 other sign-flip sets give it" in text
+
+
+def test_a_race_begun_under_a_ceiling_can_be_extended_up_to_it(tmp_path: Path) -> None:
+    """α spent over ``ceiling_seeds`` (16): the race stops at ``max_seeds`` (8), its
+    seeds drawn up to the ceiling, and `--max-seeds 16` goes on with the same looks'
+    spending; past the ceiling, or on a race without one, it is refused, saying why."""
+    spec = make_spec(
+        tmp_path,
+        ONE_SCENARIO.replace("max_seeds: 8}", "max_seeds: 8, ceiling_seeds: 16, alpha: 0.4}"),
+    )
+    plan = plan_for(spec)
+    assert plan["settings"]["ceiling_seeds"] == 16 and len(plan["rounds"]) == 8
+    exp = write_sweep(tmp_path, plan)
+    code = plan["code"]
+    small = {"auc": [50.0, -50.0]}  # never decided: the sequence stays at ±50
+    metrics = {"candidate-0": small, "candidate-1": small, "baseline-0": {"auc": [0.0, 0.0]}}
+    rounds = race_rounds(spec, plan, metrics, count=4)
+    state = confirm.race_state(spec, plan, rounds)
+    assert state["finished"] and state["rounds_planned"] == 4
+    confirm.check_continue(exp, spec, plan, {"max_seeds": 16}, code)
+    longer = confirm.extended_plan(plan, {"max_seeds": 16})
+    assert longer is not None and longer["settings"]["max_seeds"] == 16
+    assert longer["extensions"] == [{"from": 8, "to": 16}]
+    assert confirm.plan_rule(longer) == plan["rule_sha256"]  # the same rule: same spending
+    state = confirm.race_state(spec, longer, rounds)
+    assert not state["finished"] and state["rounds_planned"] == 8 and len(state["live"]) == 2
+    with pytest.raises(SweepError, match="cannot go past 16: more looks would spend α again"):
+        confirm.check_continue(exp, spec, plan, {"max_seeds": 32}, code)
+    plain = plan_for(make_spec(tmp_path, ONE_SCENARIO))
+    # (A ceiling the stop cannot decide under is refused at the start, naming the fewest.)
+    with pytest.raises(ConfigError, match=r"8 seeds \(α spent over 16\) can never.*could is 10"):
+        make_spec(
+            tmp_path, ONE_SCENARIO.replace("max_seeds: 8}", "max_seeds: 8, ceiling_seeds: 16}")
+        )
+    with pytest.raises(SweepError, match="spends its α over 8 seeds"):
+        confirm.check_continue(exp, spec, plain, {"max_seeds": 16}, code)

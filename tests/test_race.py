@@ -279,3 +279,105 @@ def test_another_reference_set_can_be_given_and_the_shipped_one_is_the_default()
     assert verdict.shape == (5,)
     with pytest.raises(ValueError, match="row 0 all"):
         race.first_rejection(data, **settings, signs=-other)
+
+
+# ---------------------------------------------------------------------------
+# Spending functions, decidable designs, the rule's fingerprint, empty sets (issue 28)
+
+
+def test_each_spending_function_by_hand() -> None:
+    alpha, t = 0.05, np.array([0.25, 0.5, 1.0])
+    pocock = spending(t, alpha, race.POCOCK)
+    assert pocock == pytest.approx(alpha * np.log(1 + (math.e - 1) * t))
+    for gamma in (-1.0, -2.0, -4.0, 1.0):
+        hsd = spending(t, alpha, f"hsd:{gamma:g}")
+        assert hsd == pytest.approx(alpha * (1 - np.exp(-gamma * t)) / (1 - math.exp(-gamma)))
+    for kind in race.SPENDINGS_SIMULATED:  # each rises to all of α at the last look
+        spent = spending(np.linspace(0.05, 1, 20), alpha, kind)
+        assert np.all(np.diff(spent) > 0) and spent[-1] == pytest.approx(alpha)
+    # Early looks: Pocock spends most, O'Brien–Fleming least, HSD in between by γ.
+    early = {k: float(spending(0.25, alpha, k)) for k in race.SPENDINGS_SIMULATED}
+    assert early["pocock"] > early["hsd:-1"] > early["hsd:-2"] > early["hsd:-4"]
+    assert early["hsd:-4"] > early["obrien-fleming"]
+    for bad in ("obf", "hsd:0", "hsd:x", "hsd:nan", ""):
+        with pytest.raises(ValueError, match="spending must be"):
+            race.check_spending(bad)
+
+
+def test_the_study_keeps_its_rule_and_other_spending_decides_otherwise() -> None:
+    """O'Brien–Fleming is computed as before to the bit: the committed study's rule
+    (α 0.05/7, δ 27, rounds of 16 up to 64, battery 1) has the fingerprint it had."""
+    study = {"alpha": 0.05 / 7, "delta": 27.0, "round_seeds": 16, "max_seeds": 64}
+    assert race.rule_fingerprint(**study).startswith("0afa327c1f62")
+    assert race.rule_fingerprint(**study, spending=race.POCOCK) != race.rule_fingerprint(**study)
+
+
+def test_the_rule_fingerprint_sees_a_change_in_ties_or_the_tolerance(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Battery 1's five continuous rows have no ties, so a change in how ties are
+    treated left its fingerprint as it was; battery 2's tied rows see it."""
+    study = {"alpha": 0.05 / 7, "delta": 27.0, "round_seeds": 16, "max_seeds": 64}
+    before = {b: race.rule_fingerprint(**study, battery=b) for b in (1, 2)}
+    assert before[1] != before[2]
+    for tolerance in (0.0, -1e-12):  # no tolerance; ties rejected as if above
+        monkeypatch.setattr(race, "TIE_TOLERANCE", tolerance)
+        race.rule_fingerprint.cache_clear()
+        try:
+            assert race.rule_fingerprint(**study, battery=2) != before[2], tolerance
+            if tolerance == 0.0:  # what battery 1 could not see
+                assert race.rule_fingerprint(**study, battery=1) == before[1]
+        finally:
+            race.rule_fingerprint.cache_clear()
+    with pytest.raises(ValueError, match="unknown rule battery"):
+        race.rule_fingerprint(**study, battery=3)
+
+
+def test_an_empty_sequence_is_said_to_be_empty_not_a_point() -> None:
+    """Round 1 near +100, round 2 near −100: no one centre fits both looks. The set is
+    empty from then on, with no bounds, never [mean, mean]."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([100 + rng.normal(0, 1, 8), -100 + rng.normal(0, 1, 8), rng.normal(0, 1, 8)])
+    sequence = looks(x, alpha=0.45, round_seeds=8, max_seeds=24, delta=20.0)
+    assert not sequence[0].empty and sequence[0].lower is not None
+    assert [look.empty for look in sequence[1:]] == [True, True]
+    assert all(look.lower is None and look.upper is None for look in sequence[1:])
+    from aesweep.confirm import bounds_text
+
+    text = bounds_text({"mean": -0.3, "lower": None, "upper": None, "empty": True}, 20.0)
+    assert text.startswith("-0.3 [empty") and "∞" not in text
+
+
+def test_a_design_that_can_never_decide_is_known_and_the_fewest_seeds_named() -> None:
+    # 6 seeds at α 0.025: the smallest sign-flip level is 2/2^6 = 0.031 > 0.025.
+    design = {"round_seeds": 2, "spending": race.OBRIEN_FLEMING}
+    assert not race.can_decide(alpha=0.025, max_seeds=6, **design)
+    assert race.can_decide(alpha=0.025, max_seeds=8, **design)
+    assert race.smallest_deciding_max_seeds(alpha=0.025, limit=64, **design) == 8
+    assert race.smallest_deciding_max_seeds(alpha=1e-9, limit=16, **design) is None
+    # What can_decide says is what the test does: the most extreme data are decided.
+    extreme = 5.0 + np.arange(8.0)
+    assert decide(extreme, alpha=0.025, round_seeds=2, max_seeds=8).verdict == "better"
+    assert decide(extreme[:6], alpha=0.025, round_seeds=2, max_seeds=6).verdict == "undecided"
+
+
+def test_a_race_extended_within_its_ceiling_keeps_its_error_rate() -> None:
+    """Spent over a ceiling of 128 seeds, a race stopped at 64 and then extended to 96 or
+    128 is the ceiling's race cut short: its looks spend what they would have. Null
+    races, real-shaped and bimodal: false decisions at most α at every stop."""
+    rng = np.random.default_rng(np.random.SeedSequence([28, 4]))
+    races, alpha = 1500, 0.05
+    signs = rng.choice([-1.0, 1.0], size=(races, 128))
+    bimodal = (60 + 15 * rng.standard_normal((races, 128))) * signs
+    real = rng.choice(real_deltas(), size=(races, 128)) * rng.choice([-1.0, 1.0], size=(races, 128))
+    for draw in (bimodal, real):
+        for stop in (64, 96, 128):
+            out = simulate(draw[:, :stop], alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
+            wrong = np.isin(out["verdict"], [VERDICTS.index("better"), VERDICTS.index("worse")])
+            # At most α, within 3 binomial standard errors of it.
+            assert wrong.mean() <= alpha + 3 * math.sqrt(alpha * (1 - alpha) / races), stop
+    # Stopping early spends less: the stop at 64 rejects no more than the full race.
+    early = simulate(real[:, :64], alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
+    full = simulate(real, alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
+    decided = [VERDICTS.index("better"), VERDICTS.index("worse")]
+    assert np.isin(early["verdict"], decided).sum() <= np.isin(full["verdict"], decided).sum()

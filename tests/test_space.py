@@ -54,13 +54,17 @@ def test_confirm_settings(tmp_path: Path) -> None:
     assert spec.confirm is not None
     c = spec.confirm
     assert (c.top, c.round_seeds, c.max_seeds, c.alpha, c.metric, c.episodes) == (
-        2, 16, 64, 0.05, "auc", None
+        2, 8, 64, 0.05, "auc", None
     )  # fmt: skip
+    assert c.spending is None  # resolved to race.DEFAULT_SPENDING when the race is planned
     refused = {
         "seeds: 65": r"confirm\.seeds: must be <= 64",
         "tpo: 2": r"confirm\.tpo: unknown key",
         "round_seeds: 1": r"confirm\.round_seeds: must be >= 2",
         "round_seeds: 16, max_seeds: 40": r"confirm\.max_seeds: must be a multiple of round_seeds",
+        "ceiling_seeds: 60": r"confirm\.ceiling_seeds: must be a multiple of round_seeds \(8\) "
+        r"and at least max_seeds \(64\)",
+        "seeds: 8, ceiling_seeds: 16": r"confirm\.ceiling_seeds: a fixed design",
         "seeds: 8, round_seeds: 4": r"confirm\.seeds: is a fixed design",
         "alpha: 0.5": r"confirm\.alpha: must be in \(0, 0\.5\)",
         "metric: aucc": r"confirm\.metric: unknown race metric 'aucc' \(did you mean 'auc'\?\)",
@@ -68,12 +72,23 @@ def test_confirm_settings(tmp_path: Path) -> None:
         "delta: -1": r"confirm\.delta: must be > 0",
         "round_seeds: 2, max_seeds: 256": r"confirm\.max_seeds: must be at most 64 rounds",
         "metric: eval_return}\nmetrics: {eval_episodes: 0": r"eval_return needs evaluation",
+        "spending: obf": r"confirm\.spending: spending must be 'obrien-fleming', 'pocock' or",
+        "spending: 'hsd:0'": r"confirm\.spending: .*gamma a nonzero number",
+        # Undecidable designs, refused before Ray starts with the fewest seeds that could
+        # decide (the default top 3 share α 0.05: 0.0167 each).
+        "round_seeds: 2, max_seeds: 6": r"confirm\.max_seeds: 6 seeds can never decide anything "
+        r"at α 0\.05 over 3 candidate\(s\) \(0\.0167 each\).*smallest max_seeds that could is 8",
+        "seeds: 6": r"confirm\.seeds: 6 seeds can never decide.*smallest seeds that could is 7",
+        "alpha: 0.003, round_seeds: 2, max_seeds: 8": r"max_seeds: .*0\.001 each.*could is 12",
+        "alpha: 0.0001": r"confirm\.max_seeds: .*nor can any: 3\.33e-05 is below 1/4000",
     }
     for given, message in refused.items():
         with pytest.raises(ConfigError, match=message):
             load_sweep_spec(write(tmp_path, text.replace("top: 2", given)))
     fixed = load_sweep_spec(write(tmp_path, text.replace("top: 2", "seeds: 8")))
     assert fixed.confirm is not None and fixed.confirm.seeds == 8
+    pocock = load_sweep_spec(write(tmp_path, text.replace("top: 2", "spending: pocock")))
+    assert pocock.confirm is not None and pocock.confirm.spending == "pocock"
 
 
 def test_grid_space(tmp_path: Path) -> None:
@@ -282,7 +297,7 @@ def test_a_race_spec_races_its_candidates_as_given(tmp_path: Path) -> None:
         write(tmp_path, RACE.replace("confirm: {round_seeds: 4, max_seeds: 8, delta: 27}\n", ""))
     )
     assert bare.confirm is not None and (bare.confirm.round_seeds, bare.confirm.max_seeds) == (
-        16,
+        8,
         64,
     )
     assert spec.to_dict()["candidates"][0] == {"name": "small", "ae.latent_dim": 2}

@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from aesweep import failpoints, store
-from aesweep.jsonio import write_json_atomic
+from aesweep.jsonio import read_json_settled, write_json_atomic
 from aesweep.results import BaselineCache
 from tests.ray_cluster import LocalCluster, free_port
 from tests.test_sweep import spec_text
@@ -397,13 +397,15 @@ def test_smoke_sweep_on_s3_then_status_export_report_and_the_baseline_cache(
     # confirm: the top config raced on fresh seeds, its plan, rounds and state in the store.
     confirmed = run_cli(
         cluster, "confirm", f"{url}/smoke", "--top", "1", "--round-seeds", "2",
-        "--max-seeds", "4", "--episodes", "6", cwd=tmp_path,
+        "--max-seeds", "4", "--episodes", "6", "--alpha", "0.45", cwd=tmp_path,
     )  # fmt: skip
     assert confirmed.returncode == 0, confirmed.stdout[-2000:] + confirmed.stderr[-3000:]
     confirmation = json.loads(s3.read("res/smoke/summary.json"))["confirmed"]
     assert confirmation["finished"] and confirmation["rounds_done"] == 2
     assert confirmation["candidates"][0]["seeds"] == 4
-    assert s3.read("res/smoke/best.yaml").startswith(b"# undecided: no candidate decided better")
+    decided = confirmation["best"] is not None
+    opening = "# decided better" if decided else "# the baseline (σ_env 0.01)"
+    assert s3.read("res/smoke/best.yaml").decode().startswith(opening)
     keys = s3.list_keys("res/smoke/confirm/")
     assert "res/smoke/confirm/plan.json" in keys
     assert {
@@ -535,3 +537,19 @@ def test_an_s3_outage_of_a_minute_is_ridden_out(
     assert time.time() - frozen > 65
     summary = json.loads(s3.read("outage/outage/summary.json"))
     assert summary["status_counts"] == {"TERMINATED": 4}
+
+
+def test_a_file_rewritten_in_place_is_read_once_it_is_whole(tmp_path: Path) -> None:
+    """Tune's driver copies params.json over the experiment folder's again and again,
+    without a rename: `status` once read one half-copied. It is read again until whole."""
+    import threading
+
+    path = tmp_path / "params.json"
+    path.write_text("")  # truncated, as mid-copy
+    later = threading.Timer(0.2, lambda: path.write_text('{"run": "candidate-0"}'))
+    later.start()
+    assert read_json_settled(path) == {"run": "candidate-0"}
+    later.join()
+    path.write_text('{"run": ')  # cut short for good
+    assert read_json_settled(path) is None
+    assert read_json_settled(tmp_path / "missing.json") is None

@@ -22,8 +22,11 @@ import pytest
 import yaml
 
 from aesweep import confirm, failpoints
+from aesweep import race as race_rule
 from aesweep.config import TrialConfig
 from aesweep.fingerprint import code_fingerprint, result_digest
+from aesweep.jsonio import read_json_settled
+from aesweep.race import decide
 from aesweep.results import load_experiment_spec, summarize
 from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
 from tests.ray_cluster import episodes as scaled_episodes
@@ -249,9 +252,8 @@ def _held_search_trial(scenario: Path, hold: failpoints.Hold) -> bool:
             phase = _phase(trial)
             if phase.get("pid") != hold.pid or phase.get("phase") == "done":
                 continue
-            try:
-                params = json.loads((trial / "params.json").read_text())
-            except (OSError, ValueError):
+            params = read_json_settled(trial / "params.json")
+            if params is None:
                 break  # not yet written
             return not params.get("__baseline__")
         time.sleep(failpoints.POLL_S)
@@ -266,11 +268,10 @@ def _finished_search_trials(scenario: Path) -> list[Path]:
     """
     found = []
     for final in scenario.glob("*/checkpoint_*/result.json"):
-        try:
-            params = json.loads((final.parent.parent / "params.json").read_text())
-        except (OSError, json.JSONDecodeError):
-            continue
-        if not params.get("__baseline__"):
+        # Tune's driver copies params.json over again while the sweep runs: read it
+        # as aesweep does, again while it is half-copied.
+        params = read_json_settled(final.parent.parent / "params.json")
+        if params is not None and not params.get("__baseline__"):
             found.append(final)
     return found
 
@@ -303,13 +304,19 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
     exp = tmp_path / "res" / "resumable" / "scenario-0"
     # Interrupted while the second or third search trial is held mid-episode (one at a
     # time): one or two finished, so the sweep cannot end before the interrupt.
-    failpoints.wait_held(
-        points,
-        "mid-episode",
-        lambda: proc.poll() is None,
-        lambda hold: 1 <= len(_finished_search_trials(exp)) <= 2 and _held_search_trial(exp, hold),
-    )
-    first_done = _finished_search_trials(exp)
+    seen: list[list[Path]] = []
+
+    def ready(hold: failpoints.Hold) -> bool:
+        # The trials found finished when the hold was taken, kept: reading the folder
+        # again later once found none (a fresh clone's CI run, 2026-12-20).
+        done = _finished_search_trials(exp)
+        if 1 <= len(done) <= 2 and _held_search_trial(exp, hold):
+            seen.append(done)
+            return True
+        return False
+
+    failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, ready)
+    first_done = seen[-1]
     # status reads the folder while the sweep runs.
     live = aesweep("status", "res/resumable", cwd=tmp_path)
     assert live.returncode == 0 and "TERMINATED" in live.stdout
@@ -850,7 +857,9 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
 
 def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path) -> None:
     text = spec_text("raced", samples=2, concurrent=2, episodes=6)
-    text += "confirm: {top: 2, round_seeds: 2, max_seeds: 4, episodes: 6}\n"
+    # α 0.45 (0.225 each): the least that lets 4 seeds decide (a design that never could
+    # is refused); 2 seeds cannot, so both rounds run.
+    text += "confirm: {top: 2, round_seeds: 2, max_seeds: 4, episodes: 6, alpha: 0.45}\n"
     (tmp_path / "space.yaml").write_text(text)
     proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -858,7 +867,7 @@ def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path)
     summary = json.loads((exp / "summary.json").read_text())
     race = summary["confirmed"]
     assert race["finished"] and (race["rounds_done"], race["rounds_planned"]) == (2, 2)
-    assert race["settings"]["round_seeds"] == 2 and race["alpha_each"] == pytest.approx(0.025)
+    assert race["settings"]["round_seeds"] == 2 and race["alpha_each"] == pytest.approx(0.225)
     assert len(race["candidates"]) == 2
     searched_ids = [t["trial_id"] for t in summary["trials"]]
     searched_agents = {
@@ -872,8 +881,16 @@ def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path)
     )
     for row in race["candidates"]:
         assert row["trial_id"] in searched_ids and row["searched"]["metrics"]
-        # 4 seeds cannot decide at α 0.025: undecided, with Δ per seed in seed order.
-        assert row["verdict"] == "undecided" and row["seeds"] == 4 and not row["live"]
+        # Decided by the one rule on its Δ per seed, in seed order, at the second look.
+        again = decide(
+            row["deltas"],
+            alpha=0.225,
+            delta=20.0,
+            round_seeds=2,
+            max_seeds=4,
+            spending=race_rule.DEFAULT_SPENDING,
+        )
+        assert row["verdict"] == again.verdict and row["seeds"] == 4 and not row["live"]
         arm = [v for r in rounds for v in r["runs"][row["run"]]["per_seed"]["auc"]]
         base = [v for r in rounds for v in r["runs"]["baseline-0"]["per_seed"]["auc"]]
         assert row["deltas"] == pytest.approx([a - b for a, b in zip(arm, base, strict=True)])
@@ -886,22 +903,31 @@ def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path)
         key = confirm.round_baseline_key(plan, "baseline-0", record["round"])
         assert (tmp_path / "res" / "baselines" / f"{key}.json").exists()
     assert race["cost"]["seeds"] == 12 and race["cost"]["fixed_design_seeds"] == 12
-    # No candidate decided better: best.yaml keeps the best estimate, marked undecided.
+    # best.yaml: the candidate decided better, else the baseline config; the closing
+    # lines say which, and export gives the same config.
     best_text = (exp / "best.yaml").read_text()
-    assert best_text.startswith("# undecided: no candidate decided better than the baseline")
-    assert yaml.safe_load(best_text) == race["best"]["trial_config"]
-    assert "no candidate decided better than the baseline" in proc.stdout
+    if race["best"] is not None:
+        assert best_text.startswith("# decided better than the baseline")
+        assert yaml.safe_load(best_text) == race["best"]["trial_config"]
+        assert f"best.yaml: trial {race['best']['trial_id']}, decided better" in proc.stdout
+    else:
+        assert best_text.startswith("# the baseline (σ_env 0.01): no candidate decided better")
+        assert yaml.safe_load(best_text)["arm"] == "baseline"
+        assert "best.yaml: the baseline config (no candidate decided better)" in proc.stdout
+    assert "searched best trial" in proc.stdout
     status = aesweep("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "race (finished): round 2 of 2" in status.stdout
-    assert status.stdout.count("undecided") >= 2
+    assert all(row["verdict"] in status.stdout for row in race["candidates"])
     report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     markdown = (tmp_path / "report" / "report.md").read_text()
     assert "## The race on fresh seeds" in markdown and "(race.png)" in markdown
     assert (tmp_path / "report" / "race_returns_scenario0.png").exists()
     exported = aesweep("export", str(exp), cwd=tmp_path)
-    assert yaml.safe_load(exported.stdout) == race["best"]["trial_config"]
-    assert "undecided" in exported.stdout.splitlines()[0] and "undecided" in exported.stderr
+    assert yaml.safe_load(exported.stdout) == yaml.safe_load(best_text)
+    if race["best"] is None:
+        assert "the baseline config" in exported.stdout.splitlines()[0]
+        assert "no candidate decided better" in exported.stderr
     done = aesweep("confirm", str(exp), cwd=tmp_path)
     assert done.returncode == 0 and "already finished" in done.stdout
 
@@ -915,7 +941,7 @@ metrics: {window: 5, eval_episodes: 1}
 candidates:
   - {name: paper-2, ae.latent_dim: 2, ae.contractive_lambda: 1.0e-4}
 search: {max_concurrent: 2}
-confirm: {round_seeds: 2, max_seeds: 2}
+confirm: {round_seeds: 4, max_seeds: 4, alpha: 0.45}
 report_every: 5
 """
 
@@ -927,7 +953,8 @@ def test_a_race_adopts_new_code_only_when_a_kept_run_comes_out_the_same(
     """A race of two rounds whose first round, as if from an older commit, records other
     code: ``confirm`` refuses it, ``--adopt-code`` runs round 1's candidate again and goes
     on only when it gives the kept numbers; the finished race equals the calm one."""
-    (tmp_path / "race.yaml").write_text(RACE_SPEC.replace("max_seeds: 2", "max_seeds: 4"))
+    two_rounds = RACE_SPEC.replace("round_seeds: 4, max_seeds: 4", "round_seeds: 2, max_seeds: 4")
+    (tmp_path / "race.yaml").write_text(two_rounds)
     proc = on_cluster(cluster, "run", "race.yaml", "--storage-path", "res", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     exp = tmp_path / "res" / "listed"
@@ -996,7 +1023,7 @@ def test_a_race_spec_races_its_candidates_without_a_search(
     race = summary["confirmed"]
     assert race["finished"] and race["rounds_done"] == 1
     (row,) = race["candidates"]
-    assert row["trial_id"] == "paper-2" and row["source"] == "spec" and row["seeds"] == 2
+    assert row["trial_id"] == "paper-2" and row["source"] == "spec" and row["seeds"] == 4
     record = json.loads((exp / "confirm/rounds/round-0.json").read_text())
     assert sorted(record["runs"]) == ["baseline-0", "candidate-0"]
     assert record["runs"]["candidate-0"]["config"]["ae"]["latent_dim"] == 2
@@ -1011,7 +1038,12 @@ def test_a_race_spec_races_its_candidates_without_a_search(
     assert (tmp_path / "report" / "race.png").exists()
     exported = aesweep("export", str(exp), cwd=tmp_path)
     assert exported.returncode == 0, exported.stderr
-    assert yaml.safe_load(exported.stdout) == row["trial_config"]
+    chosen = (
+        row["trial_config"]
+        if row["verdict"] == "better"
+        else yaml.safe_load((exp / "best.yaml").read_text())
+    )  # the baseline's config unless decided better, as best.yaml
+    assert yaml.safe_load(exported.stdout) == chosen
 
 
 @pytest.mark.slow  # keeps the default suite under 10 min
@@ -1025,7 +1057,7 @@ def test_a_diverging_candidate_is_decided_failed_and_the_race_goes_on(
     # The race's plan as `confirm` makes it, with candidate-1 made to diverge on the
     # fresh seeds (it did not in the search); `confirm` then continues that race.
     spec = load_experiment_spec(exp)
-    race = confirm.settings(spec, {"round_seeds": 2, "max_seeds": 4, "episodes": 8})
+    race = confirm.settings(spec, {"round_seeds": 2, "max_seeds": 4, "episodes": 8, "alpha": 0.45})
     plan = confirm.make_plan(spec, summarize(exp), race, code_fingerprint())
     plan["configs"]["candidate-1"]["dqn"] |= {"lr": 1.0e30, "batch_size": 8}
     (exp / "confirm").mkdir()
@@ -1035,7 +1067,7 @@ def test_a_diverging_candidate_is_decided_failed_and_the_race_goes_on(
     rows = {r["run"]: r for r in json.loads((exp / "confirm.json").read_text())["candidates"]}
     assert rows["candidate-1"]["verdict"] == "failed" and rows["candidate-1"]["seeds"] == 0
     assert "DivergenceError" in rows["candidate-1"]["failure"]
-    assert rows["candidate-0"]["verdict"] == "undecided" and rows["candidate-0"]["seeds"] == 4
+    assert rows["candidate-0"]["verdict"] != "failed" and rows["candidate-0"]["seeds"] == 4
     status = aesweep("status", str(exp), cwd=tmp_path)
     assert "failed: DivergenceError" in status.stdout
 
@@ -1065,6 +1097,7 @@ def test_a_killed_race_continues_to_the_same_decisions(
     # The calm race's own copy of the sweep, and its own (empty) baseline cache.
     shutil.copytree(tmp_path / "res" / "killed", tmp_path / "calm" / "killed")
     flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "30"]
+    flags += ["--alpha", "0.45"]  # the least that lets 4 seeds decide; 2 cannot
     calm = on_cluster(cluster, "confirm", "calm/killed", *flags, cwd=tmp_path)
     assert calm.returncode == 0, calm.stderr[-3000:]
 

@@ -34,9 +34,7 @@ def main() -> None:
     rows = confirmation["candidates"]
     counts = {row["trial_id"]: Counter() for row in rows}
     for k in range(SETS):
-        rng = np.random.default_rng(np.random.SeedSequence([STREAM, k]))
-        signs = rng.choice(np.array([-1.0, 1.0]), size=(race.REFERENCE_ROWS, max_seeds))
-        signs[0] = 1.0
+        signs = race.seeded_signs([STREAM, k], max_seeds)
         for row in rows:
             data = np.asarray(row["deltas"], dtype=float)[None, :]
             verdict, look = race.verdicts(
@@ -46,6 +44,7 @@ def main() -> None:
                 round_seeds=round_seeds,
                 max_seeds=max_seeds,
                 signs=signs,
+                spending=race.OBRIEN_FLEMING,  # the study's plan names none: it raced so
             )
             name = race.VERDICTS[int(verdict[0])]
             at = int(look[0])

@@ -1,7 +1,14 @@
-# undecided: no candidate decided better than the baseline in the race (sweep 'study'); this is the best point estimate, trial paper-latent-4, auc Δ +10.2 [-7.6, +27.2] on 64 fresh seeds (α 0.05 over 7 candidates)
+# the baseline (σ_env 0.01): no candidate decided better than it in the race (sweep 'study'; auc Δ [bounds], 99.3 % sequence each (95 % for all 7 at once), δ 27):
+#   paper-latent-4: undecided, +10.2 [-7.6, +27.2], 64 seeds
+#   search-2: equivalent (no effect larger than ±27), -0.1 [-21.2, +21.0], 48 seeds
+#   paper-latent-2: equivalent (no effect larger than ±27), marginal: only 38 % of 200 other sign-flip sets give it, -2.4 [-26.97, +21.3], 48 seeds
+#   search-3: equivalent (no effect larger than ±27), -4.5 [-24.1, +16.5], 64 seeds
+#   search-1: equivalent (no effect larger than ±27), -9.2 [-26.0, +7.7], 64 seeds
+#   search-rollouts: undecided, -12.8 [-28.9, +3.2], 64 seeds
+#   paper-latent-12: worse, -60.7 [-89.4, -29.7], 48 seeds
 seed: 0
 seeds: 4
-arm: ae
+arm: baseline
 scenario:
   env_id: LunarLander-v3
   obs_noise_std: 0.01
