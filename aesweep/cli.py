@@ -296,7 +296,8 @@ def _best_yaml_line(confirmation: dict[str, Any]) -> str:
     """What best.yaml holds after a race (aesweep.confirm.best_choice)."""
     decided = confirmation.get("best")
     if decided:
-        return f"best.yaml: trial {decided['trial_id']}, decided better than the baseline"
+        marginal = " (marginal: other sign-flip sets disagree)" if decided.get("marginal") else ""
+        return f"best.yaml: trial {decided['trial_id']}, decided better than the baseline{marginal}"
     return "best.yaml: the baseline config (no candidate decided better)"
 
 
@@ -473,12 +474,24 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     spec = results.load_experiment_spec(exp_dir)
     check_backend_installed(spec.trial)
     overrides = {k: getattr(args, k) for k in CONFIRM_FLAGS}
-    confirm.settings(spec, overrides)
     try:
         confirm.require_baseline(spec)
     except ConfigError as err:
         raise UsageError(f"{exp_dir}: {err}") from None
     plan = confirm.load_plan(exp_dir)
+    listed = None
+    if args.candidates is not None:
+        if plan is not None:
+            raise UsageError(
+                f"--candidates: {exp_dir / confirm.CONFIRM_DIR} already holds a race "
+                f"({confirm.describe(plan)}); `aesweep confirm {exp_dir}` continues it, or "
+                "move that folder away to race the listed candidates (on fresh seeds)"
+            )
+        if args.top is not None:
+            raise UsageError("--top: --candidates names the candidates; give one of them")
+        listed = confirm.listed_in_file(args.candidates, spec, results.summarize(exp_dir))
+    # A new race's design must be able to decide; a race already planned keeps its own.
+    confirm.settings(spec, overrides, None if listed is None else len(listed), check=plan is None)
     if plan is not None:
         from aesweep.fingerprint import code_fingerprint
 
@@ -510,7 +523,9 @@ def cmd_confirm(args: argparse.Namespace) -> int:
 
         info = cluster.connect(args.address)
         print(cluster.dashboard_help(info["dashboard_url"], info["token"]), flush=True)
-        summary = sweep.run_confirm(exp_dir, print, overrides, adopt_code=args.adopt_code)
+        summary = sweep.run_confirm(
+            exp_dir, print, overrides, adopt_code=args.adopt_code, candidates_file=args.candidates
+        )
     _print_best(summary, exp_dir)
     return 0
 
@@ -648,7 +663,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 
         ranked.sort(key=place)
         if confirmation["best"] is not None:
-            note = " (decided better than the baseline)"
+            best = confirmation["best"]
+            extra = ", marginal" if best.get("marginal") else ""
+            note = f" (decided better than the baseline{extra})"
         else:  # as best.yaml: the baseline, not the winner's-curse pick of largest mean Δ
             choice = best_choice(spec, confirmation, None)
             assert choice is not None  # a race always has one
@@ -775,6 +792,12 @@ def build_parser() -> argparse.ArgumentParser:
     confirm_parser.add_argument("--metric", help="the race metric (default auc)")
     confirm_parser.add_argument(
         "--episodes", type=int, help="episodes per seed (default: the sweep's budget)"
+    )
+    confirm_parser.add_argument(
+        "--candidates",
+        metavar="FILE",
+        help="race these instead of the search's top: a YAML file whose `candidates:` lists "
+        "trial ids of the sweep and configs (mappings of dotted paths, as in a race spec)",
     )
     confirm_parser.add_argument(
         "--ceiling-seeds",

@@ -40,14 +40,23 @@ from aesweep.race import (
     RULE_BATTERY,
     STABILITY_SETS,
     alpha_each,
+    check_spending,
     decide_with_sequence,
     rule_fingerprint,
     verdict_stability,
 )
 from aesweep.registry import is_lower_better
 from aesweep.results import SweepError, baseline_key, ranked_trials, ranking
-from aesweep.space import ConfirmConfig, SweepSpec, build_confirm, check_decidable
+from aesweep.space import (
+    Candidate,
+    ConfirmConfig,
+    SweepSpec,
+    build_confirm,
+    check_decidable,
+    parse_candidate_entries,
+)
 from aesweep.store import AnyPath
+from aesweep.yamlio import load_yaml_mapping
 
 CONFIRM_DIR = "confirm"
 PLAN_FILE = "plan.json"
@@ -104,10 +113,15 @@ FLAGS = {
 }
 
 
-def settings(spec: SweepSpec, overrides: dict[str, Any]) -> RaceSettings:
+def settings(
+    spec: SweepSpec, overrides: dict[str, Any], candidates: int | None = None, check: bool = True
+) -> RaceSettings:
     """The race's settings: ``overrides`` (flags, None: not given) over the spec's
     ``confirm`` over the defaults, validated as a spec's ``confirm`` is (errors name the
-    flag). ``seeds`` sets a fixed design: one round of that many seeds."""
+    flag). ``seeds`` sets a fixed design: one round of that many seeds. ``candidates``:
+    how many the race shares α over, when a list names them (else the spec's).
+    ``check``: refuse a design that could never decide (for a race about to be planned;
+    a race already planned keeps its own design and rule)."""
     given = {k: v for k, v in overrides.items() if v is not None}
     base = {k: v for k, v in (spec.confirm or ConfirmConfig()).__dict__.items() if v is not None}
     # A fixed design (``seeds``) and rounds exclude each other: a flag for one drops the
@@ -119,7 +133,9 @@ def settings(spec: SweepSpec, overrides: dict[str, Any]) -> RaceSettings:
         base.pop("seeds", None)
     try:
         resolved = build_confirm({**base, **given}, spec.trial, "confirm")
-        check_decidable(resolved, planned_candidates(spec, resolved), "confirm")
+        if check:
+            raced = candidates if candidates is not None else planned_candidates(spec, resolved)
+            check_decidable(resolved, raced, "confirm")
     except ConfigError as err:
         key = err.path.removeprefix("confirm.")
         if key in given:
@@ -145,7 +161,7 @@ def resolve(config: ConfirmConfig, spec: SweepSpec) -> RaceSettings:
         delta=config.delta if config.delta is not None else DEFAULT_DELTA,
         metric=config.metric,
         episodes=config.episodes or spec.trial.budget.episodes,
-        spending=config.spending or DEFAULT_SPENDING,
+        spending=check_spending(config.spending or DEFAULT_SPENDING),  # one spelling
         ceiling_seeds=config.ceiling_seeds or max_seeds,
     )
 
@@ -206,6 +222,7 @@ def make_plan(
     race: RaceSettings,
     code: dict[str, Any],
     earlier: list[dict[str, Any]] | None = None,
+    chosen: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The race's plan: the top ``race.top`` finished trials *of each scenario* (a race
     spec: its candidates in every scenario), each against its own scenario's baseline;
@@ -213,9 +230,11 @@ def make_plan(
 
     ``earlier``: the races already run under the same folder (:func:`earlier_races`):
     their seeds are skipped too, so a race started again, or another race on the same
-    configs, never re-tests data already raced."""
+    configs, never re-tests data already raced. ``chosen``: the candidates a file lists
+    (:func:`listed_in_file`) instead of the search's top or the race spec's."""
     require_baseline(spec)
-    chosen = listed_candidates(spec) if spec.is_race else top_trials(spec, summary, race.top)
+    if chosen is None:
+        chosen = listed_candidates(spec) if spec.is_race else top_trials(spec, summary, race.top)
     if not chosen:
         raise SweepError("no finished trial to confirm yet")
     used = {int(t["trial_config"]["seed"]) for t in summary["trials"]}
@@ -246,9 +265,9 @@ def make_plan(
                 "scenario": trial["scenario"],
                 "obs_noise_std": trial["obs_noise_std"],
                 "params": trial["params"],
-                "source": "spec" if spec.is_race else "search",
+                "source": trial.get("source") or ("spec" if spec.is_race else "search"),
                 "searched": None
-                if spec.is_race
+                if spec.is_race or "metrics" not in trial
                 else {
                     "metrics": trial["metrics"],
                     "censoring": trial.get("censoring"),
@@ -302,12 +321,26 @@ RACE_RECORD = ".race.json"
 
 def earlier_races(exp_dir: AnyPath) -> list[dict[str, Any]]:
     """Every race recorded under ``exp_dir``'s folder (:func:`record_race`), this
-    sweep's own earlier ones too (a race folder moved away and started again)."""
+    sweep's own earlier ones too (a race folder moved away and started again), and the
+    plans of races there from before the records (``*/confirm/plan.json``)."""
+    out: list[dict[str, Any]] = []
     folder = exp_dir.parent / RACES_DIR
-    if not folder.exists():
-        return []
-    paths: list[AnyPath] = sorted(folder.glob(f"*{RACE_RECORD}"), key=str)
-    return [json.loads(path.read_text()) for path in paths]
+    if folder.exists():
+        paths: list[AnyPath] = sorted(folder.glob(f"*{RACE_RECORD}"), key=str)
+        out += [json.loads(path.read_text()) for path in paths]
+    plans: list[AnyPath] = sorted(exp_dir.parent.glob(f"*/{CONFIRM_DIR}/{PLAN_FILE}"), key=str)
+    for path in plans:
+        plan = json.loads(path.read_text())
+        if plan.get("format") == PLAN_FORMAT:  # a fixed-seed confirmation has no rounds
+            seeds = [r["seed"] for r in plan["rounds"]]
+            out.append(
+                {
+                    "sweep": path.parent.parent.name,
+                    "seeds": seeds,
+                    "round_seeds": plan["settings"]["round_seeds"],
+                }
+            )
+    return out
 
 
 def record_race(exp_dir: AnyPath, plan: dict[str, Any]) -> None:
@@ -338,24 +371,77 @@ def top_trials(spec: SweepSpec, summary: dict[str, Any], top: int) -> list[dict[
     return chosen
 
 
+def listed_in_file(path: str, spec: SweepSpec, summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """The candidates a file lists (``aesweep confirm DIR --candidates FILE``), as
+    :func:`top_trials` gives trials: under ``candidates:``, a trial id of the sweep (its
+    config, in its scenario) or a mapping of trial-config paths to values, as in a race
+    spec (raced in every scenario). ConfigError, naming the file and entry, else."""
+    data = load_yaml_mapping(path, error=ConfigError)
+    unknown = sorted(set(data) - {"candidates"})
+    if unknown:
+        raise ConfigError(
+            "",
+            f"{path}: unknown key {unknown[0]!r}; a candidates file holds "
+            "`candidates:`, a list of trial ids and configs",
+        )
+    raw = data.get("candidates")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(
+            "", f"{path}: candidates must be a non-empty list of trial ids and configs"
+        )
+    where = f"{path}: "
+    mappings = [(i, e) for i, e in enumerate(raw) if isinstance(e, dict)]
+    parsed = iter(parse_candidate_entries(mappings, spec.trial, prefix=where))
+    trials = {str(t["trial_id"]): t for t in summary["trials"]}
+    chosen: list[dict[str, Any]] = []
+    for i, entry in enumerate(raw):
+        if isinstance(entry, dict):
+            candidate = next(parsed)
+            for index in range(len(spec.scenarios)):
+                chosen.append({**_candidate_row(spec, candidate, index), "source": "file"})
+            continue
+        if not isinstance(entry, str | int) or isinstance(entry, bool):
+            raise ConfigError(
+                "", f"{where}candidates[{i}]: a trial id or a mapping of paths, got {entry!r}"
+            )
+        trial = trials.get(str(entry))
+        if trial is None or trial["status"] != "TERMINATED":
+            state = "no such trial" if trial is None else f"its status is {trial['status']}"
+            raise ConfigError(
+                "",
+                f"{where}candidates[{i}]: {entry!r} is not a finished trial of this sweep "
+                f"({state})",
+            )
+        chosen.append({**trial, "source": "file"})
+    ids = [c["trial_id"] for c in chosen]
+    again = sorted({t for t in ids if ids.count(t) > 1})
+    if again:
+        raise ConfigError("", f"{where}candidates: {again[0]!r} is listed twice")
+    return chosen
+
+
 def listed_candidates(spec: SweepSpec) -> list[dict[str, Any]]:
     """A race spec's candidates in every scenario, as :func:`top_trials` gives trials.
     With several scenarios a candidate's name gets the scenario's index (``-s1``)."""
-    chosen = []
-    for index, sigma in enumerate(spec.scenarios):
-        for candidate in spec.candidates:
-            params = dict(candidate.params)
-            suffix = f"-s{index}" if len(spec.scenarios) > 1 else ""
-            chosen.append(
-                {
-                    "trial_id": candidate.name + suffix,
-                    "scenario": index,
-                    "obs_noise_std": sigma,
-                    "params": params,
-                    "trial_config": spec.scenario_trial(sigma).with_overrides(params).to_dict(),
-                }
-            )
-    return chosen
+    return [
+        _candidate_row(spec, candidate, index)
+        for index in range(len(spec.scenarios))
+        for candidate in spec.candidates
+    ]
+
+
+def _candidate_row(spec: SweepSpec, candidate: Candidate, index: int) -> dict[str, Any]:
+    """A listed candidate in scenario ``index``, as :func:`top_trials` gives a trial."""
+    sigma = spec.scenarios[index]
+    params = dict(candidate.params)
+    suffix = f"-s{index}" if len(spec.scenarios) > 1 else ""
+    return {
+        "trial_id": candidate.name + suffix,
+        "scenario": index,
+        "obs_noise_std": sigma,
+        "params": params,
+        "trial_config": spec.scenario_trial(sigma).with_overrides(params).to_dict(),
+    }
 
 
 def check_continue(
@@ -390,7 +476,7 @@ def check_continue(
                 "spend α again. Declare confirm.ceiling_seeds when a race starts to be able "
                 "to extend it; a new race takes fresh seeds"
             )
-    asked = settings(spec, given).to_dict() if given else {}
+    asked = settings(spec, given, check=False).to_dict() if given else {}
     # Only what the flags set: a restated flag is no change. ``seeds`` sets both ends.
     named = {"round_seeds", "max_seeds"} if "seeds" in given else set()
     named |= set(given) - {"seeds"}
@@ -854,12 +940,14 @@ def race_state(
         rows.append(row)
 
     def order(row: dict[str, Any]) -> tuple[Any, ...]:
-        # Decided better first; then the race metric's mean Δ; ties (every seed censored,
-        # say) by the stated second metric's Δ, never by the searched order alone.
+        # Decided better first (a marginal better after the others: best.yaml takes a
+        # verdict other flip sets agree with); then the race metric's mean Δ; ties (every
+        # seed censored, say) by the stated second metric's Δ, never by searched order.
         mean = row["decision"]["mean"]
         ties = [-row["tie_breaks"].get(m, -np.inf) for m, _ in secondary]
         return (
             _RANK_GROUP[row["verdict"]],
+            row["verdict"] == "better" and row["marginal"],
             -(mean if mean is not None else -np.inf),
             *ties,
             row["rank_searched"],
@@ -1025,23 +1113,29 @@ def best_choice(
                 f"{s['metric']} Δ {bounds_text(best['decision'], s['delta'])} on {best['seeds']} "
                 f"fresh seeds ({level_text(confirmation)})"
             )
-            where = "listed" if best.get("source") == "spec" else "searched rank"
+            where = "listed" if best.get("source") in ("spec", "file") else "searched rank"
+            marginal = f" ({verdict_text(best, s['delta'])})" if best.get("marginal") else ""
             header = (
-                f"# decided better than the baseline in the race of sweep {spec.name!r}: trial "
-                f"{best['trial_id']} ({where} {best['rank_searched']}), {figure}\n"
+                f"# decided better than the baseline in the race of sweep {spec.name!r}{marginal}: "
+                f"trial {best['trial_id']} ({where} {best['rank_searched']}), σ_env "
+                f"{best['obs_noise_std']:g}, {figure}\n"
             )
             return BestChoice(best["trial_config"], header, str(best["trial_id"]))
         state = "in the race" if confirmation["finished"] else "so far"
         sigma = spec.scenarios[0]
         config = spec.scenario_trial(sigma).with_overrides({"arm": "baseline"}).to_dict()
+        others = len(spec.scenarios) > 1
+        which = f", scenario 0 of {len(spec.scenarios)}" if others else ""
         lines = [
-            f"# the baseline (σ_env {sigma:g}): no candidate decided better than it {state} "
-            f"(sweep {spec.name!r}; {s['metric']} Δ [bounds], {level_text(confirmation)}, "
+            f"# the baseline (σ_env {sigma:g}{which}): "
+            f"no candidate decided better than its scenario's baseline {state} (sweep "
+            f"{spec.name!r}; {s['metric']} Δ [bounds], {level_text(confirmation)}, "
             f"δ {s['delta']:g}):"
         ]
         for row in confirmation["candidates"]:
+            against = f" (σ_env {row['obs_noise_std']:g})" if others else ""
             lines.append(
-                f"#   {row['trial_id']}: {verdict_text(row, s['delta'])}, "
+                f"#   {row['trial_id']}{against}: {verdict_text(row, s['delta'])}, "
                 f"{bounds_text(row['decision'], s['delta'])}, {row['seeds']} seeds"
             )
         return BestChoice(config, "\n".join(lines) + "\n", "baseline")

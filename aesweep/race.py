@@ -130,16 +130,17 @@ def alpha_each(alpha: float, candidates: int) -> float:
 
 
 def check_spending(kind: str) -> str:
-    """``kind`` if it names a spending function :func:`spending` knows, else ValueError."""
+    """``kind`` in its one spelling ("hsd:-4.0" is "hsd:-4") if it names a spending
+    function :func:`spending` knows, else ValueError."""
     if kind in (OBRIEN_FLEMING, POCOCK):
         return kind
-    if kind.startswith(HSD_PREFIX):
+    if isinstance(kind, str) and kind.startswith(HSD_PREFIX):
         try:
             gamma = float(kind.removeprefix(HSD_PREFIX))
         except ValueError:
             gamma = math.nan
         if math.isfinite(gamma) and gamma != 0:
-            return kind
+            return f"{HSD_PREFIX}{gamma:g}"
     raise ValueError(
         f"spending must be {OBRIEN_FLEMING!r}, {POCOCK!r} or 'hsd:<gamma>' (Hwang–Shih–DeCani, "
         f"gamma a nonzero number, e.g. 'hsd:-2'), got {kind!r}"
@@ -173,25 +174,28 @@ def reference_signs(max_seeds: int) -> np.ndarray:
     return signs
 
 
-def seeded_signs(entropy: Sequence[int], max_seeds: int) -> np.ndarray:
-    """A reference set of B rows from ``entropy``: row 0 all +1, then random flips. The
-    shipped one is :func:`reference_signs`; others, from other entropy, are as valid."""
+def seeded_signs(entropy: Sequence[int], max_seeds: int, rows: int = REFERENCE_ROWS) -> np.ndarray:
+    """A reference set of B (``rows``) rows from ``entropy``: row 0 all +1, then random
+    flips. The shipped one is :func:`reference_signs`; others, from other entropy, are
+    as valid."""
     rng = np.random.default_rng(np.random.SeedSequence(list(entropy)))
-    signs = rng.choice(np.array([-1.0, 1.0]), size=(REFERENCE_ROWS, max_seeds))
+    signs = rng.choice(np.array([-1.0, 1.0]), size=(rows, max_seeds))
     signs[0] = 1.0
     return signs
 
 
 @functools.lru_cache(maxsize=256)
-def spent_rows(looks: int, alpha: float, kind: str = OBRIEN_FLEMING) -> tuple[int, ...]:
-    """How many of the B reference rows may be rejected by each look: ⌊α(t)·B⌋."""
+def spent_rows(
+    looks: int, alpha: float, kind: str = OBRIEN_FLEMING, rows: int = REFERENCE_ROWS
+) -> tuple[int, ...]:
+    """How many of the B (``rows``) reference rows may be rejected by each look: ⌊α(t)·B⌋."""
     if looks < 1:
         raise ValueError("a race needs at least one look")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
     fractions = np.arange(1, looks + 1) / looks
     spent = spending(fractions, alpha, kind)
-    return tuple(int(v) for v in np.floor(spent * REFERENCE_ROWS + 1e-9))
+    return tuple(int(v) for v in np.floor(spent * rows + 1e-9))
 
 
 def first_rejection(
@@ -208,20 +212,27 @@ def first_rejection(
     complete looks. Vectorised over rows: R races, or R values of μ for one race.
 
     ``signs``: another (B, max_seeds) reference set than :func:`reference_signs`' (to
-    see how much a verdict owes to the one set that ships); row 0 must be all +1.
+    see how much a verdict owes to the one set that ships, or a finer one for a small
+    α: any B ≥ 2, :func:`seeded_signs`); row 0 must be all +1.
     ``spending``: how the looks share α (:func:`spending`)."""
     check_design(round_seeds, max_seeds)
     rows, n = data.shape
     max_looks = max_seeds // round_seeds
     count = min(n // round_seeds, max_looks)
-    allowed = spent_rows(max_looks, alpha, spending)
     if signs is None:
         signs = reference_signs(max_seeds)
-    elif signs.shape != (REFERENCE_ROWS, max_seeds) or not np.all(signs[0] == 1.0):
-        raise ValueError(f"signs must be ({REFERENCE_ROWS}, {max_seeds}) with row 0 all +1")
+    elif (
+        signs.ndim != 2
+        or signs.shape[0] < 2
+        or signs.shape[1] != max_seeds
+        or not np.all(signs[0] == 1.0)
+    ):
+        raise ValueError(f"signs must be (B, {max_seeds}), B >= 2, with row 0 all +1")
+    reference = signs.shape[0]  # B
+    allowed = spent_rows(max_looks, alpha, spending, reference)
     first = np.full(rows, -1)
-    sums = np.zeros((rows, REFERENCE_ROWS))
-    alive = np.ones((rows, REFERENCE_ROWS), dtype=bool)
+    sums = np.zeros((rows, reference))
+    alive = np.ones((rows, reference), dtype=bool)
     rejected = np.zeros(rows, dtype=np.int64)
     for j in range(count):
         block = slice(j * round_seeds, (j + 1) * round_seeds)
@@ -231,9 +242,9 @@ def first_rejection(
             continue
         stat = np.where(alive, np.abs(sums), -np.inf)
         # Reject the rows strictly above the (room + 1)-th largest: at most ``room``.
-        kth = np.clip(room, 0, REFERENCE_ROWS - 1)
+        kth = np.clip(room, 0, reference - 1)
         top = int(kth.max()) + 1  # only the largest few matter: partition, then sort those
-        order = -np.partition(-stat, top - 1, axis=1)[:, :top] if top < REFERENCE_ROWS else stat
+        order = -np.partition(-stat, top - 1, axis=1)[:, :top] if top < reference else stat
         order = -np.sort(-order, axis=1)
         cut = order[np.arange(rows), kth]
         cut = np.where(room > 0, cut, np.inf)
@@ -577,6 +588,7 @@ def simulate(
     max_seeds: int,
     chunk: int = 250,
     spending: str = OBRIEN_FLEMING,
+    signs: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Many races at once, ended as :func:`decide` ends them (the same :func:`verdicts`):
     ``draw`` has shape (races, max_seeds). Per race, the verdict (an index into
@@ -593,6 +605,7 @@ def simulate(
             round_seeds=round_seeds,
             max_seeds=max_seeds,
             spending=spending,
+            signs=signs,
         )
         verdict[part] = v
         used[part] = np.where(at >= 0, (at + 1) * round_seeds, max_seeds)

@@ -140,7 +140,7 @@ def load_experiment_spec(exp_dir: AnyPath) -> SweepSpec:
         raise ConfigError("", f"{exp_dir}: not a sweep folder (no {SPEC_FILE})")
     data = load_yaml_mapping(path, error=ConfigError)
     try:
-        return sweep_spec_from_dict(data, exp_dir.name)
+        return sweep_spec_from_dict(data, exp_dir.name, new_race=False)
     except ConfigError as err:
         raise err.located(path) from None
 

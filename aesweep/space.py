@@ -596,7 +596,12 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         raise err.located(path) from None
 
 
-def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
+def sweep_spec_from_dict(
+    data: dict[str, Any], default_name: str, new_race: bool = True
+) -> SweepSpec:
+    """A sweep spec, validated. ``new_race``: refuse a ``confirm`` design that could never
+    decide (:func:`check_decidable`) — for a spec about to run, not for the spec of a
+    sweep folder already there, which must still open (its race keeps its own rule)."""
     trial_keys = {f.name for f in fields(TrialConfig)}
     for key in data:
         if key not in trial_keys and key not in SWEEP_KEYS:
@@ -679,7 +684,7 @@ def sweep_spec_from_dict(data: dict[str, Any], default_name: str) -> SweepSpec:
         if isinstance(data.get("confirm"), dict) and "top" in data["confirm"]:
             raise ConfigError("confirm.top", "a race spec races every candidate: drop `top`")
         confirm = confirm or build_confirm({}, trial)
-    if confirm is not None:
+    if confirm is not None and new_race:
         raced = (len(candidates) if candidates else confirm.top) * len(scenarios)
         check_decidable(confirm, raced, "confirm")
 
@@ -726,7 +731,9 @@ def check_decidable(confirm: ConfirmConfig, candidates: int, path: str) -> None:
     ):
         return
     key = "seeds" if confirm.seeds else "max_seeds"
-    if confirm.seeds:  # a fixed design is one round: the fewest seeds in it
+    if each * race.REFERENCE_ROWS < 1:
+        fewest = None  # no design reaches it: say so without searching
+    elif confirm.seeds:  # a fixed design is one round: the fewest seeds in it
         fewest = next(
             (
                 n
@@ -752,7 +759,10 @@ def check_decidable(confirm: ConfirmConfig, candidates: int, path: str) -> None:
         )
     else:
         fewest = race.smallest_deciding_max_seeds(
-            alpha=each, round_seeds=round_seeds, spending=spending, limit=MAX_RACE_SEEDS
+            alpha=each,
+            round_seeds=round_seeds,
+            spending=spending,
+            limit=min(MAX_RACE_SEEDS, MAX_RACE_LOOKS * round_seeds),
         )
     if fewest is not None:
         could = f"the smallest {key} that could is {fewest}"
@@ -811,12 +821,23 @@ def _parse_candidates(
         raise ConfigError(
             "candidates", "must be a non-empty list of mappings of dotted paths to values"
         )
+    return parse_candidate_entries(list(enumerate(raw)), trial)
+
+
+def parse_candidate_entries(
+    raw: list[tuple[int, Any]], trial: TrialConfig, prefix: str = ""
+) -> tuple[Candidate, ...]:
+    """Candidates as listed, (index, entry) each: a mapping of trial-config paths to values
+    (and an optional ``name``), each a valid config, no two alike. Errors name
+    ``{prefix}candidates[i]``."""
     if len(raw) > MAX_TRIALS:
-        raise ConfigError("candidates", f"must have at most {MAX_TRIALS} entries, got {len(raw)}")
+        raise ConfigError(
+            f"{prefix}candidates", f"must have at most {MAX_TRIALS} entries, got {len(raw)}"
+        )
     known = _trial_field_paths()
     out: list[Candidate] = []
-    for i, entry in enumerate(raw):
-        where = f"candidates[{i}]"
+    for i, entry in raw:
+        where = f"{prefix}candidates[{i}]"
         if not isinstance(entry, dict):
             raise ConfigError(where, f"must be a mapping of dotted paths to values, got {entry!r}")
         name = check_name(entry.get("name", f"candidate-{i + 1}"), f"{where}.name")

@@ -401,8 +401,10 @@ def run_confirm(
     say: Printer,
     overrides: dict[str, Any] | None = None,
     adopt_code: bool = False,
+    candidates_file: str | None = None,
 ) -> dict[str, Any]:
-    """Race the top configs of each scenario against its baseline on fresh seeds.
+    """Race the top configs of each scenario (or those ``candidates_file`` lists)
+    against its baseline on fresh seeds.
 
     Round by round: every live candidate and its scenario's baseline run on the round's
     seeds as Ray Tune trials side by side (one Tune experiment per round, through
@@ -420,18 +422,20 @@ def run_confirm(
     plan = confirm.load_plan(exp_dir)
     code = code_fingerprint(spec.trial.scenario.backend)
     if plan is None:
-        race = confirm.settings(spec, overrides)
+        summary = summarize(exp_dir)
+        chosen = confirm.listed_in_file(candidates_file, spec, summary) if candidates_file else None
+        race = confirm.settings(spec, overrides, None if chosen is None else len(chosen))
         earlier = confirm.earlier_races(exp_dir)
-        plan = confirm.make_plan(spec, summarize(exp_dir), race, code, earlier)
+        plan = confirm.make_plan(spec, summary, race, code, earlier, chosen)
         write_json_atomic(folder / confirm.PLAN_FILE, plan)
         if earlier:
+            sweeps = sorted({e["sweep"] for e in earlier})
             say(
-                f"confirm: {len(earlier)} earlier race(s) under {exp_dir.parent} "
-                f"({', '.join(sorted({e['sweep'] for e in earlier}))}): their seeds are "
-                "skipped, so this race's data are fresh"
+                f"confirm: races under {exp_dir.parent} before this one ({', '.join(sweeps)}): "
+                "their seeds are skipped, so this race's data are fresh"
             )
-    confirm.record_race(exp_dir, plan)
     confirm.check_continue(exp_dir, spec, plan, overrides, code, adopting=adopt_code)
+    confirm.record_race(exp_dir, plan)  # (a continue writes it again if a crash lost it)
     if "rule_sha256" not in plan:  # a plan from before rules were recorded: from now on
         plan = {**plan, "rule_sha256": confirm.plan_rule(plan)}
         write_json_atomic(folder / confirm.PLAN_FILE, plan)

@@ -570,13 +570,14 @@ def test_best_yaml_is_the_baseline_when_nothing_is_decided_better(tmp_path: Path
     assert choice is not None and choice.trial_id == "baseline"
     assert choice.config["arm"] == "baseline" and choice.config["scenario"]["obs_noise_std"] == 0.01
     header = choice.header.splitlines()
-    assert header[0].startswith("# the baseline (σ_env 0.01): no candidate decided better")
+    assert header[0].startswith("# the baseline (σ_env 0.01, scenario 0 of 2): no candidate")
     # Every candidate's decision and bounds, one line each.
+    # Each against its own scenario's baseline, and said so.
     assert sorted(line.split(":")[0] for line in header[1:]) == [
-        "#   big-s0",
-        "#   big-s1",
-        "#   small-s0",
-        "#   small-s1",
+        "#   big-s0 (σ_env 0.01)",
+        "#   big-s1 (σ_env 0.05)",
+        "#   small-s0 (σ_env 0.01)",
+        "#   small-s1 (σ_env 0.05)",
     ]
     assert all(": worse, " in line and line.endswith(" 24 seeds") for line in header[1:])
 
@@ -701,3 +702,74 @@ def test_a_race_begun_under_a_ceiling_can_be_extended_up_to_it(tmp_path: Path) -
         )
     with pytest.raises(SweepError, match="spends its α over 8 seeds"):
         confirm.check_continue(exp, spec, plain, {"max_seeds": 16}, code)
+
+
+def test_a_file_of_candidates_is_raced_against_the_sweeps_baseline(tmp_path: Path) -> None:
+    """`confirm --candidates FILE`: trial ids of the sweep (in their own scenario) and
+    configs (in every scenario), instead of the search's top; α over those listed."""
+    spec = make_spec(tmp_path)
+    listed = tmp_path / "listed.yaml"
+    listed.write_text("candidates:\n  - a\n  - {name: wide, ae.latent_dim: 6}\n")
+    chosen = confirm.listed_in_file(str(listed), spec, summary(spec))
+    assert [(c["trial_id"], c["scenario"]) for c in chosen] == [
+        ("a", 0),
+        ("wide-s0", 0),
+        ("wide-s1", 1),
+    ]
+    race = confirm.settings(spec, {}, candidates=len(chosen))
+    plan = confirm.make_plan(spec, summary(spec), race, code_fingerprint(), None, chosen)
+    assert plan["alpha_each"] == pytest.approx(0.05 / 3)
+    assert {c["source"] for c in plan["candidates"]} == {"file"}
+    rows = {c["trial_id"]: c for c in plan["candidates"]}
+    assert rows["a"]["searched"]["metrics"]["auc"] == -100.0 and rows["wide-s1"]["searched"] is None
+    assert confirm.run_config(plan, rows["wide-s1"]["run"], 0).ae.latent_dim == 6
+    assert set(plan["baselines"]) == {"0", "1"}
+    for text, message in (
+        ("candidates: [zz]\n", r"candidates\[0\]: 'zz' is not a finished trial of this sweep"),
+        ("candidates: [a, a]\n", r"'a' is listed twice"),
+        ("candidates: [a, {ae.latnt_dim: 3}]\n", r"candidates\[1\]\.ae\.latnt_dim: not a field"),
+        ("candidate: [a]\n", r"unknown key 'candidate'"),
+        ("candidates: []\n", r"candidates must be a non-empty list"),
+    ):
+        listed.write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            confirm.listed_in_file(str(listed), spec, summary(spec))
+
+
+def test_a_bad_candidates_file_is_refused_before_ray_starts(tmp_path: Path) -> None:
+    exp = tmp_path / "res" / "racing"
+    exp.mkdir(parents=True)
+    (exp / "spec.yaml").write_text(SPEC)
+    listed = tmp_path / "listed.yaml"
+    listed.write_text("candidates: [nosuchtrial]\n")
+    proc = aesweep("confirm", str(exp), "--candidates", str(listed), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    (line,) = proc.stderr.strip().splitlines()
+    assert "listed.yaml: candidates[0]: 'nosuchtrial' is not a finished trial" in line
+    assert "Ray" not in proc.stdout and not (exp / "confirm").exists()
+    # A race already there is continued, never replaced by a list.
+    spec = make_spec(tmp_path)
+    write_sweep(tmp_path, plan_for(spec))
+    again = aesweep("confirm", str(exp), "--candidates", str(listed), cwd=tmp_path)
+    assert again.returncode == 2 and "already holds a race" in again.stderr, again.stderr
+
+
+def test_a_sweep_folder_with_a_design_now_refused_still_opens(tmp_path: Path) -> None:
+    """A design that can never decide is refused for a new race, not for a sweep folder
+    already there (its race keeps its own design and rule): status, report and a
+    continue must still read its spec. A fixed-seed confirmation from before the race
+    is refused in its own words, not by a missing key."""
+    exp = tmp_path / "res" / "racing"
+    exp.mkdir(parents=True)
+    old = SPEC.replace("max_seeds: 8}", "max_seeds: 6}")  # the old smoke race's design
+    (exp / "spec.yaml").write_text(old)
+    spec = load_experiment_spec(exp)
+    assert spec.confirm is not None and spec.confirm.max_seeds == 6
+    with pytest.raises(ConfigError, match="6 seeds can never decide"):
+        make_spec(tmp_path, old)
+    status = aesweep("status", str(exp), cwd=tmp_path)
+    assert status.returncode == 0, status.stderr
+    (exp / "confirm").mkdir()
+    (exp / "confirm" / "plan.json").write_text(json.dumps({"candidates": [], "seeds": [1]}))
+    proc = aesweep("confirm", str(exp), cwd=tmp_path)
+    assert proc.returncode == 2 and "from before the race" in proc.stderr, proc.stderr

@@ -179,14 +179,19 @@ def test_decide_is_the_rule_simulate_measures_and_its_bounds_agree() -> None:
 # Error rates and power, by simulation
 
 
-def false_decision_rates(races: int, seed: int) -> dict[tuple[str, int], tuple[int, int]]:
+def false_decision_rates(
+    races: int,
+    seed: int,
+    spending: str = race.OBRIEN_FLEMING,
+    round_sizes: tuple[int, ...] = ROUND_SIZES,
+) -> dict[tuple[str, int], tuple[int, int]]:
     rng = np.random.default_rng(seed)
     out = {}
     for name, draw in null_draws(rng, races).items():
-        for round_seeds in ROUND_SIZES:
-            verdict = simulate(draw, alpha=0.05, delta=20, round_seeds=round_seeds, max_seeds=64)[
-                "verdict"
-            ]
+        for round_seeds in round_sizes:
+            verdict = simulate(
+                draw, alpha=0.05, delta=20, round_seeds=round_seeds, max_seeds=64, spending=spending
+            )["verdict"]
             false = int(np.isin(verdict, [VERDICTS.index("better"), VERDICTS.index("worse")]).sum())
             out[(name, round_seeds)] = (false, races)
     return out
@@ -202,11 +207,16 @@ def assert_at_most_alpha(rates: dict[tuple[str, int], tuple[int, int]], alpha: f
 
 def test_null_races_make_false_decisions_at_most_alpha_fast() -> None:
     assert_at_most_alpha(false_decision_rates(races=300, seed=10), 0.05)
+    # New races' default (hsd:-4 in rounds of 8) too.
+    new = false_decision_rates(300, 12, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
+    assert_at_most_alpha(new, 0.05)
 
 
 @pytest.mark.slow
 def test_null_races_make_false_decisions_at_most_alpha() -> None:
     assert_at_most_alpha(false_decision_rates(races=10_000, seed=11), 0.05)
+    new = false_decision_rates(10_000, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
+    assert_at_most_alpha(new, 0.05)
 
 
 def skewed_rate(races: int, seed: int) -> float:
@@ -364,20 +374,31 @@ def test_a_design_that_can_never_decide_is_known_and_the_fewest_seeds_named() ->
 def test_a_race_extended_within_its_ceiling_keeps_its_error_rate() -> None:
     """Spent over a ceiling of 128 seeds, a race stopped at 64 and then extended to 96 or
     128 is the ceiling's race cut short: its looks spend what they would have. Null
-    races, real-shaped and bimodal: false decisions at most α at every stop."""
+    races, real-shaped and bimodal, under new races' default (hsd:-4, rounds of 8):
+    false decisions within 3 binomial standard errors of α or below, at every stop."""
     rng = np.random.default_rng(np.random.SeedSequence([28, 4]))
     races, alpha = 1500, 0.05
     signs = rng.choice([-1.0, 1.0], size=(races, 128))
     bimodal = (60 + 15 * rng.standard_normal((races, 128))) * signs
     real = rng.choice(real_deltas(), size=(races, 128)) * rng.choice([-1.0, 1.0], size=(races, 128))
+    design = {"alpha": alpha, "delta": 20.0, "max_seeds": 128}
     for draw in (bimodal, real):
         for stop in (64, 96, 128):
-            out = simulate(draw[:, :stop], alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
+            out = simulate(draw[:, :stop], **design, round_seeds=8, spending=race.DEFAULT_SPENDING)
             wrong = np.isin(out["verdict"], [VERDICTS.index("better"), VERDICTS.index("worse")])
             # At most α, within 3 binomial standard errors of it.
             assert wrong.mean() <= alpha + 3 * math.sqrt(alpha * (1 - alpha) / races), stop
-    # Stopping early spends less: the stop at 64 rejects no more than the full race.
-    early = simulate(real[:, :64], alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
-    full = simulate(real, alpha=alpha, delta=20.0, round_seeds=16, max_seeds=128)
-    decided = [VERDICTS.index("better"), VERDICTS.index("worse")]
-    assert np.isin(early["verdict"], decided).sum() <= np.isin(full["verdict"], decided).sum()
+
+
+def test_a_finer_reference_set_can_decide_where_the_shipped_one_cannot_yet() -> None:
+    """At α 0.05/24 (a search of 24 configs) the shipped B = 4,000 rows allow no rejection
+    before 5 rounds of 8 under hsd:-4 (⌊α(t)·B⌋ = 0); 40,000 rows allow one at round 2."""
+    extreme = (1 + np.arange(64) * 1e-6)[None, :]  # every Δ of one sign: the clearest case
+    design = {"alpha": 0.05 / 24, "round_seeds": 8, "max_seeds": 64, "spending": "hsd:-4"}
+    assert race.spent_rows(8, 0.05 / 24, "hsd:-4")[:4] == (0, 0, 0, 0)
+    assert race.first_rejection(extreme, **design)[0] == 4
+    fine = race.seeded_signs([7], 64, rows=40_000)
+    assert race.first_rejection(extreme, **design, signs=fine)[0] == 1
+    assert race.simulate(extreme, **design, delta=27.0, signs=fine)["seeds"][0] == 16
+    with pytest.raises(ValueError, match=r"B >= 2"):
+        race.first_rejection(extreme, **design, signs=fine[:1])

@@ -1,4 +1,4 @@
-# the baseline (σ_env 0.01): no candidate decided better than it in the race (sweep 'study'; auc Δ [bounds], 99.3 % sequence each (95 % for all 7 at once), δ 27):
+# the baseline (σ_env 0.01): no candidate decided better than its scenario's baseline in the race (sweep 'study'; auc Δ [bounds], 99.3 % sequence each (95 % for all 7 at once), δ 27):
 #   paper-latent-4: undecided, +10.2 [-7.6, +27.2], 64 seeds
 #   search-2: equivalent (no effect larger than ±27), -0.1 [-21.2, +21.0], 48 seeds
 #   paper-latent-2: equivalent (no effect larger than ±27), marginal: only 38 % of 200 other sign-flip sets give it, -2.4 [-26.97, +21.3], 48 seeds
