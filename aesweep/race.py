@@ -215,6 +215,28 @@ def first_rejection(
     see how much a verdict owes to the one set that ships, or a finer one for a small
     α: any B ≥ 2, :func:`seeded_signs`); row 0 must be all +1.
     ``spending``: how the looks share α (:func:`spending`)."""
+    first, _ = _rejections(
+        data,
+        alpha=alpha,
+        round_seeds=round_seeds,
+        max_seeds=max_seeds,
+        signs=signs,
+        spending=spending,
+    )
+    return first
+
+
+def _rejections(
+    data: np.ndarray,
+    *,
+    alpha: float,
+    round_seeds: int,
+    max_seeds: int,
+    signs: np.ndarray | None = None,
+    spending: str = OBRIEN_FLEMING,
+) -> tuple[np.ndarray, np.ndarray]:
+    """What :func:`first_rejection` returns, and per row and look the reference rows
+    rejected so far (``(R, looks)``: ties and the tolerance act on these first)."""
     check_design(round_seeds, max_seeds)
     rows, n = data.shape
     max_looks = max_seeds // round_seeds
@@ -231,6 +253,7 @@ def first_rejection(
     reference = signs.shape[0]  # B
     allowed = spent_rows(max_looks, alpha, spending, reference)
     first = np.full(rows, -1)
+    counts = np.zeros((rows, count), dtype=np.int64)  # reference rows rejected by each look
     sums = np.zeros((rows, reference))
     alive = np.ones((rows, reference), dtype=bool)
     rejected = np.zeros(rows, dtype=np.int64)
@@ -238,6 +261,7 @@ def first_rejection(
         block = slice(j * round_seeds, (j + 1) * round_seeds)
         sums += data[:, block] @ signs[:, block].T  # every row's flipped partial sums
         room = allowed[j] - rejected  # rows this look may still reject, per race
+        counts[:, j] = rejected
         if not np.any(room > 0):
             continue
         stat = np.where(alive, np.abs(sums), -np.inf)
@@ -252,10 +276,11 @@ def first_rejection(
         scale = np.max(np.abs(data[:, : block.stop]), axis=1) * (block.stop + 1) * TIE_TOLERANCE
         hit = alive & (stat > (cut + scale)[:, None])
         rejected += hit.sum(axis=1)
+        counts[:, j] = rejected
         alive &= ~hit
         newly = (first < 0) & hit[:, 0]
         first[newly] = j
-    return first
+    return first, counts
 
 
 def _means(data: np.ndarray, round_seeds: int, count: int) -> np.ndarray:
@@ -625,23 +650,33 @@ RULE_BATTERY = 2
 _TIED_CENTRES = (-27.0, 0.0, 27.0)
 
 
-def _battery(version: int, max_seeds: int) -> list[np.ndarray]:
+def _battery(version: int, max_seeds: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Battery ``version``'s rows: (continuous ones, decided with their bounds; tied ones,
+    tested at fixed centres μ, which is where ties and the tolerance act, and cheap)."""
     rng = np.random.default_rng(_RULE_BATTERY_SEED)
     noise = rng.normal(0.0, 40.0, size=(len(_RULE_BATTERY_CENTRES), max_seeds))
     rows = [row + centre for centre, row in zip(_RULE_BATTERY_CENTRES, noise, strict=True)]
     if version == 1:
-        return rows
+        return rows, []
     if version != 2:
         raise ValueError(f"unknown rule battery {version}")
+    tied_rows: list[np.ndarray] = []
     tied = np.random.default_rng([_RULE_BATTERY_SEED, 2])
     for centre in _TIED_CENTRES:
         signs = tied.choice(np.array([-1.0, 1.0]), size=max_seeds)
-        rows.append(centre + 50.0 * signs)  # two-point: ties everywhere
+        tied_rows.append(centre + 50.0 * signs)  # two-point: ties everywhere
         grid = 10.0 * np.round(tied.normal(0.0, 4.0, size=max_seeds))
         grid[tied.random(max_seeds) < 0.4] = 0.0  # censored alike: Δ exactly 0
-        rows.append(centre + grid)
-        rows.append(centre + 27.3 * signs + 0.1 * tied.choice(np.array([-1.0, 1.0]), max_seeds))
-    return rows
+        tied_rows.append(centre + grid)
+        tied_rows.append(
+            centre + 27.3 * signs + 0.1 * tied.choice(np.array([-1.0, 1.0]), max_seeds)
+        )
+    return rows, tied_rows
+
+
+# The centres μ the tied rows are tested at: the verdicts' own (0, ±δ), the rows' centres
+# (where their Δ − μ tie exactly) and a grid across them.
+_TIED_GRID = tuple(float(v) for v in np.linspace(-60.0, 60.0, 13))
 
 
 @functools.lru_cache(maxsize=16)
@@ -662,8 +697,9 @@ def rule_fingerprint(
     while an edit that leaves every decision and bound as it was need not be.
     ``battery``: the plan's (:data:`RULE_BATTERY` for new plans; 1 before ties were in).
     """
-    out = []
-    for row in _battery(battery, max_seeds):
+    continuous, tied = _battery(battery, max_seeds)
+    out: list[object] = []
+    for row in continuous:
         decision, sequence = decide_with_sequence(
             row,
             alpha=alpha,
@@ -678,6 +714,15 @@ def rule_fingerprint(
             # another CPU's last-bit rounding, which must not refuse a continue.
             + [[look.seeds, _digits(look.lower), _digits(look.upper)] for look in sequence]
         )
+    if tied:
+        centres = np.unique(np.array([0.0, -delta, delta, *_TIED_CENTRES, *_TIED_GRID]))
+        data = (np.array(tied)[:, None, :] - centres[None, :, None]).reshape(-1, max_seeds)
+        first, counts = _rejections(
+            data, alpha=alpha, round_seeds=round_seeds, max_seeds=max_seeds, spending=spending
+        )
+        # Each (row, μ): the look that first rejects it, and how many reference rows each
+        # look has rejected in all (where ties and the tolerance act first).
+        out.append([first.tolist(), counts.tolist()])
     return hashlib.sha256(repr(out).encode()).hexdigest()
 
 
