@@ -490,8 +490,8 @@ def cmd_confirm(args: argparse.Namespace) -> int:
         if args.top is not None:
             raise UsageError("--top: --candidates names the candidates; give one of them")
         listed = confirm.listed_in_file(args.candidates, spec, results.summarize(exp_dir))
-    # A new race's design must be able to decide; a race already planned keeps its own.
-    confirm.settings(spec, overrides, None if listed is None else len(listed), check=plan is None)
+    if plan is None:  # a new race's flags, over the spec; a planned race's: check_continue
+        confirm.settings(spec, overrides, None if listed is None else len(listed))
     if plan is not None:
         from aesweep.fingerprint import code_fingerprint
 

@@ -773,3 +773,17 @@ def test_a_sweep_folder_with_a_design_now_refused_still_opens(tmp_path: Path) ->
     (exp / "confirm" / "plan.json").write_text(json.dumps({"candidates": [], "seeds": [1]}))
     proc = aesweep("confirm", str(exp), cwd=tmp_path)
     assert proc.returncode == 2 and "from before the race" in proc.stderr, proc.stderr
+
+
+def test_a_planned_races_flags_are_checked_against_its_plan_not_the_spec(tmp_path: Path) -> None:
+    """A race planned with --round-seeds 4 (the spec says 8): --max-seeds 12 was refused
+    as "not a multiple of round_seeds (8)", the spec's, instead of saying why it cannot
+    go on (its α is spent over 8 seeds)."""
+    spec = make_spec(tmp_path, DECIDABLE)
+    race = confirm.settings(spec, {"round_seeds": 4, "max_seeds": 8, "alpha": 0.45})
+    plan = confirm.make_plan(spec, summary(spec), race, code_fingerprint())
+    exp = write_sweep(tmp_path, plan)
+    (exp / "spec.yaml").write_text(DECIDABLE)
+    proc = aesweep("confirm", str(exp), "--max-seeds", "12", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "cannot go past 8: more looks would spend α again" in proc.stderr
