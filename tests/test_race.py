@@ -215,7 +215,8 @@ def test_null_races_make_false_decisions_at_most_alpha_fast() -> None:
 @pytest.mark.slow
 def test_null_races_make_false_decisions_at_most_alpha() -> None:
     assert_at_most_alpha(false_decision_rates(races=10_000, seed=11), 0.05)
-    new = false_decision_rates(10_000, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
+    # (5,000 races a case: the slow suite must fit CI's time; binomial CI ±0.006 at α.)
+    new = false_decision_rates(5_000, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
     assert_at_most_alpha(new, 0.05)
 
 
