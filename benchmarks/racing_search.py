@@ -99,7 +99,7 @@ def racing_search(
     for s in range(searches):
         seeds = np.zeros(configs, dtype=np.int64)
         found = false = False
-        tried, live, spent = 0, [], 0
+        tried, spent = 0, 0
         go_on: list[str] = []
         new = min(policy.pool, policy.num_samples)
         while go_on or new:
@@ -117,8 +117,6 @@ def racing_search(
                 elif seeds[c] < MAX_SEEDS:
                     undecided.append((float(means[s, c, seeds[c] - 1]), str(c)))
             go_on, _, new = racing.choose(policy, undecided, tried)
-            live = go_on
-        del live
         out.append({"found": found, "false": false, "seed_episodes": spent})
     return out
 
