@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test test-slow lint bench clean
+.PHONY: install run run-race test test-slow lint bench clean
 
 install: $(STAMP)
 
@@ -26,6 +26,11 @@ endif
 run: install
 	$(BIN)/aesweep run search_spaces/smoke.yaml --name $(RUN_NAME)
 	$(BIN)/aesweep export aesweep_results/$(RUN_NAME) --out aesweep_results/$(RUN_NAME)/exported.yaml
+
+# The smoke racing search: configs raced against the baseline as the sampler proposes them.
+run-race: install
+	$(BIN)/aesweep run search_spaces/smoke_race.yaml --name race-$(RUN_NAME)
+	$(BIN)/aesweep export aesweep_results/race-$(RUN_NAME) --out aesweep_results/race-$(RUN_NAME)/exported.yaml
 
 test: install
 	$(BIN)/python -m pytest -q --durations=12

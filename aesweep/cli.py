@@ -252,7 +252,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if is_sweep_file(data):
         spec = load_sweep_spec(args.config)
         print(yaml.safe_dump(spec.to_dict(), sort_keys=False).rstrip())
-        if spec.is_race:
+        if spec.race_search is not None:
+            r = spec.race_search
+            print(
+                f"{args.config}: valid racing search spec (up to {spec.num_samples} config(s) "
+                f"x {len(spec.scenarios)} scenario(s) raced against the baseline as proposed, "
+                f"rounds of {r.round_seeds} seeds up to {r.max_seeds})"
+            )
+        elif spec.is_race:
             c = spec.confirm or ConfirmConfig()
             rounds = (
                 f"rounds of {c.round_seeds} seeds up to {c.max_seeds}"
@@ -307,7 +314,7 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
 
     best = summary["best"]
     confirmation = summary.get("confirmed")
-    if summary.get("race_spec"):  # no search: the race is the whole result
+    if summary.get("race_spec") or summary.get("racing_search"):  # the race is the result
         if confirmation:
             _print_confirmed(confirmation)
             print(_best_yaml_line(confirmation))
@@ -341,20 +348,30 @@ def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
 
 def _print_confirmed(confirmation: dict[str, Any]) -> None:
     """The race: each candidate's decision, its Δ with the sequence's bounds, its seeds."""
-    from aesweep.confirm import bounds_text, is_race, level_text, verdict_text
+    from aesweep.confirm import bounds_text, family_size, is_race, level_text, verdict_text
 
     if not is_race(confirmation):
         print("confirmation: from before the race (a fixed seed count); see confirm.json")
         return
     s = confirmation["settings"]
     state = "finished" if confirmation["finished"] else "racing"
+    family = family_size(confirmation)
+    search = confirmation.get("search")
+    if search:
+        tried = sum(search["tried"].values())
+        where = (
+            f"racing search ({state}): {confirmation['rounds_done']} round(s), {tried} of up to "
+            f"{family} configs tried, at most {search['pool']} a round"
+        )
+    else:
+        where = f"race ({state}): round {confirmation['rounds_done']} of "
+        where += str(confirmation["rounds_planned"])
     print(
-        f"race ({state}): round {confirmation['rounds_done']} of {confirmation['rounds_planned']}"
-        f", rounds of {s['round_seeds']} fresh seeds up to {s['max_seeds']} x {s['episodes']} "
-        f"episodes; {s['metric']} Δ (candidate − baseline, > 0 better) with its "
-        f"{level_text(confirmation)} (α {s['alpha']:g} over all "
-        f"{len(confirmation['candidates'])} candidates, {confirmation['alpha_each']:.3g} each), "
-        f"δ {s['delta']:g}:"
+        f"{where}, rounds of {s['round_seeds']} fresh seeds up to {s['max_seeds']} x "
+        f"{s['episodes']} episodes; {s['metric']} Δ (candidate − baseline, > 0 better) with its "
+        f"{level_text(confirmation)} (α {s['alpha']:g} over all {family} "
+        f"{'configs it may try' if search else 'candidates'}, "
+        f"{confirmation['alpha_each']:.3g} each), δ {s['delta']:g}:"
     )
     print(f"  {'trial':<22}{'seeds':>6}  {s['metric'] + ' Δ [bounds]':<30}decision")
     for row in confirmation["candidates"]:
@@ -365,11 +382,14 @@ def _print_confirmed(confirmation: dict[str, Any]) -> None:
         )
     cost = confirmation["cost"]
     fixed = cost["fixed_design_core_hours"]
-    print(
-        f"  seeds run {cost['seeds']} of {cost['fixed_design_seeds']} for a fixed design at "
-        f"{s['max_seeds']}; core-hours {cost['core_hours']:.2f}"
-        + (f" of about {fixed:.2f}" if fixed is not None else "")
-    )
+    if cost["fixed_design_seeds"] is None:  # a racing search: no fixed design to set beside
+        print(f"  seeds run {cost['seeds']}; core-hours {cost['core_hours']:.2f}")
+    else:
+        print(
+            f"  seeds run {cost['seeds']} of {cost['fixed_design_seeds']} for a fixed design "
+            f"at {s['max_seeds']}; core-hours {cost['core_hours']:.2f}"
+            + (f" of about {fixed:.2f}" if fixed is not None else "")
+        )
     if confirmation["finished"] and not confirmation["best_decided"]:
         print("  no candidate decided better than the baseline")
 
@@ -474,6 +494,11 @@ def cmd_confirm(args: argparse.Namespace) -> int:
     spec = results.load_experiment_spec(exp_dir)
     check_backend_installed(spec.trial)
     overrides = {k: getattr(args, k) for k in CONFIRM_FLAGS}
+    if spec.is_racing_search:
+        raise UsageError(
+            f"{exp_dir} is a racing search: its search is the race; `aesweep resume "
+            f"{exp_dir}` continues it"
+        )
     try:
         confirm.require_baseline(spec)
     except ConfigError as err:
@@ -550,14 +575,15 @@ def cmd_status(args: argparse.Namespace) -> int:
     from aesweep.metrics import BOUND_NOTES
 
     summary = results.summarize(exp_dir)
-    if summary["race_spec"]:  # no search: the race is the whole status
+    if summary["race_spec"] or summary.get("racing_search"):  # the race is the status
         from aesweep.confirm import load_confirmation
 
         confirmation = load_confirmation(exp_dir)
         if confirmation:
             _print_confirmed(confirmation)
         else:
-            print(f"race {summary['name']}: not started yet")
+            what = "racing search" if summary.get("racing_search") else "race"
+            print(f"{what} {summary['name']}: not started yet")
         return 0
     objective = summary["objective"][0]["metric"]
     header = (
@@ -643,7 +669,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     from aesweep.confirm import best_choice, is_race, load_confirmation
 
     confirmation = load_confirmation(exp_dir)
-    if summary["race_spec"] and is_race(confirmation) and confirmation:
+    if (
+        (summary["race_spec"] or summary["racing_search"])
+        and is_race(confirmation)
+        and confirmation
+    ):
         ranked = [c for c in confirmation["candidates"] if c["seeds"]]  # raced as given
     note = ""
     if is_race(confirmation) and confirmation and confirmation["candidates"]:

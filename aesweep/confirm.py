@@ -22,13 +22,15 @@ and only the runs in flight are run again. The sweep module runs the rounds on R
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from aesweep import failpoints
+from aesweep import failpoints, racing
 from aesweep.config import MAX_SEED, ConfigError, TrialConfig
 from aesweep.jsonio import json_safe, read_json_settled, write_json_atomic
 from aesweep.metrics import METRIC_NAMES, compare_results
@@ -168,6 +170,15 @@ def resolve(config: ConfirmConfig, spec: SweepSpec) -> RaceSettings:
 
 def describe(plan: dict[str, Any]) -> str:
     s = plan["settings"]
+    if is_search_plan(plan):
+        f = plan["search"]
+        return (
+            f"a racing search of up to {f['num_samples']} config(s) per scenario, "
+            f"{len(plan['candidates'])} so far, at most {f['pool']} a round: rounds of "
+            f"{s['round_seeds']} fresh seeds up to {s['max_seeds']} x {s['episodes']} episodes; "
+            f"{s['metric']} Δ, α {s['alpha']:g} over {f['family']} configs, δ {s['delta']:g}, "
+            f"{plan_spending(plan)} spending"
+        )
     return (
         f"{len(plan['candidates'])} candidate(s), rounds of {s['round_seeds']} fresh seeds up "
         f"to {s['max_seeds']} x {s['episodes']} episodes; {s['metric']} Δ, α {s['alpha']:g} "
@@ -183,7 +194,10 @@ def plan_ceiling(plan: dict[str, Any]) -> int:
 
 
 def planned_rounds(plan: dict[str, Any]) -> int:
-    """The rounds the race runs unless decided first (to ``max_seeds``, not the ceiling)."""
+    """The rounds the race runs unless decided first (to ``max_seeds``, not the ceiling);
+    a racing search: the most it could run (every config alone, to ``max_seeds``)."""
+    if is_search_plan(plan):
+        return len(plan["rounds"])
     s = plan["settings"]
     return int(s["max_seeds"]) // int(s["round_seeds"])
 
@@ -237,24 +251,9 @@ def make_plan(
         chosen = listed_candidates(spec) if spec.is_race else top_trials(spec, summary, race.top)
     if not chosen:
         raise SweepError("no finished trial to confirm yet")
-    used = {int(t["trial_config"]["seed"]) for t in summary["trials"]}
-    taken_agents = {
-        s for t in summary["trials"] for s in TrialConfig.from_dict(t["trial_config"]).seed_list
-    }
-    for record in earlier or []:
-        used |= {int(seed) for seed in record["seeds"]}
-        taken_agents |= {
-            a for seed in record["seeds"] for a in _agents(int(seed), int(record["round_seeds"]))
-        }
-    round_seeds = fresh_seeds(used, spec.trial.seed + FRESH_SEED_OFFSET, race.rounds)
-    race_agents: set[int] = set()
-    for seed in round_seeds:
-        agents = _agents(seed, race.round_seeds)
-        if agents & (taken_agents | race_agents):  # cannot happen; guards the promise
-            raise SweepError(
-                "race seeds overlap the search's, an earlier race's or an earlier round's seeds"
-            )
-        race_agents |= agents
+    round_seeds = _fresh_round_seeds(
+        spec, summary["trials"], earlier, race.rounds, race.round_seeds
+    )
     candidates = []
     for rank, trial in enumerate(chosen):
         candidates.append(
@@ -279,16 +278,58 @@ def make_plan(
                 "trial_config": trial["trial_config"],
             }
         )
-    baselines = {
-        str(s): {"run": f"baseline-{s}", "obs_noise_std": spec.scenarios[s]}
-        for s in sorted({c["scenario"] for c in candidates})
+    scenarios = sorted({c["scenario"] for c in candidates})
+    return _plan(spec, race, code, round_seeds, candidates, scenarios, len(candidates))
+
+
+def _fresh_round_seeds(
+    spec: SweepSpec,
+    trials: list[dict[str, Any]],
+    earlier: list[dict[str, Any]] | None,
+    rounds: int,
+    round_seeds: int,
+) -> list[int]:
+    """``rounds`` trial seeds that no searched trial, earlier race or other round used,
+    whose agents overlap none of theirs."""
+    used = {int(t["trial_config"]["seed"]) for t in trials}
+    taken_agents = {s for t in trials for s in TrialConfig.from_dict(t["trial_config"]).seed_list}
+    for record in earlier or []:
+        used |= {int(seed) for seed in record["seeds"]}
+        taken_agents |= {
+            a for seed in record["seeds"] for a in _agents(int(seed), int(record["round_seeds"]))
+        }
+    seeds = fresh_seeds(used, spec.trial.seed + FRESH_SEED_OFFSET, rounds)
+    race_agents: set[int] = set()
+    for seed in seeds:
+        agents = _agents(seed, round_seeds)
+        if agents & (taken_agents | race_agents):  # cannot happen; guards the promise
+            raise SweepError(
+                "race seeds overlap the search's, an earlier race's or an earlier round's seeds"
+            )
+        race_agents |= agents
+    return seeds
+
+
+def _plan(
+    spec: SweepSpec,
+    race: RaceSettings,
+    code: dict[str, Any],
+    round_seeds: list[int],
+    candidates: list[dict[str, Any]],
+    scenarios: list[int],
+    family: int,
+) -> dict[str, Any]:
+    """A plan's common part: settings, α each over ``family``, the rule, the rounds'
+    seeds, the candidates and the baselines of ``scenarios``."""
+    baselines: dict[str, dict[str, Any]] = {
+        str(s): {"run": f"baseline-{s}", "obs_noise_std": spec.scenarios[s]} for s in scenarios
     }
     configs = {c["run"]: c["trial_config"] for c in candidates}
     for ref in baselines.values():
         configs[ref["run"]] = (
             spec.scenario_trial(ref["obs_noise_std"]).with_overrides({"arm": "baseline"}).to_dict()
         )
-    each = alpha_each(race.alpha, len(candidates))
+    each = alpha_each(race.alpha, family)
     return {
         "format": PLAN_FORMAT,
         "settings": race.to_dict(),
@@ -308,6 +349,243 @@ def make_plan(
         "baselines": baselines,
         "configs": configs,
     }
+
+
+# ---------------------------------------------------------------------------
+# The racing search: a race whose candidates the sampler proposes round by round
+
+
+def is_search_plan(plan: dict[str, Any]) -> bool:
+    return "search" in plan
+
+
+def search_settings(spec: SweepSpec) -> RaceSettings:
+    """A racing search's race settings (``search.race``, validated at the edge)."""
+    config = spec.race_search
+    if config is None:
+        raise SweepError(f"sweep {spec.name!r} is not a racing search")
+    resolved = resolve(config.as_confirm(), spec)
+    return RaceSettings(**{**resolved.to_dict(), "top": 0})
+
+
+def search_policy(plan: dict[str, Any]) -> racing.RacingPolicy:
+    """The plan's racing policy (:mod:`aesweep.racing`), as recorded when it started."""
+    s, f = plan["settings"], plan["search"]
+    return racing.RacingPolicy(
+        num_samples=f["num_samples"],
+        round_seeds=s["round_seeds"],
+        max_seeds=s["max_seeds"],
+        alpha=s["alpha"],
+        delta=s["delta"],
+        pool=f["pool"],
+        spending=plan_spending(plan),
+        futility=f["futility"],
+        stop_at_better=f["stop_at_better"],
+        family=f["family"],
+        keep=f.get("keep", 1.0),
+    )
+
+
+def make_search_plan(
+    spec: SweepSpec, code: dict[str, Any], earlier: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """A racing search's plan: no candidates yet (the sampler proposes them as rounds
+    go), seeds for the most rounds it could run, α over ``num_samples`` × scenarios."""
+    require_baseline(spec)
+    race = search_settings(spec)
+    config = spec.race_search
+    assert config is not None
+    num_samples = spec.num_samples
+    family = num_samples * len(spec.scenarios)
+    # The most rounds: every config alone, each to max_seeds, scenario after scenario.
+    rounds = family * (race.max_seeds // race.round_seeds)
+    seeds = _fresh_round_seeds(spec, [], earlier, rounds, race.round_seeds)
+    plan = _plan(spec, race, code, seeds, [], list(range(len(spec.scenarios))), family)
+    plan["search"] = {
+        "num_samples": num_samples,
+        "family": family,
+        "pool": config.pool,
+        "futility": config.futility if config.futility is not None else race.delta / 2,
+        "stop_at_better": config.stop_at_better,
+        "keep": 1.0,
+        "sampler": "grid" if spec.is_grid else spec.search.sampler,
+        "seed": spec.search.seed,
+        # Proposals to come depend on the sampler's code: a continue under another
+        # Optuna would propose what a calm run would not (check_search_continue).
+        "optuna": optuna_version(),
+    }
+    search_policy(plan)  # a plan that makes no valid policy is never written
+    return plan
+
+
+def optuna_version() -> str:
+    """The installed Optuna's version (read from package metadata: nothing imported)."""
+    return importlib.metadata.version("optuna")
+
+
+def check_search_continue(exp_dir: AnyPath, plan: dict[str, Any]) -> None:
+    """Refuse, in one line, to continue a racing search under another Optuna: its
+    proposals to come would not be the ones a calm run makes."""
+    recorded, now = plan["search"].get("optuna"), optuna_version()
+    if recorded is not None and recorded != now:
+        raise SweepError(
+            f"{exp_dir}: the racing search proposes its configs with Optuna {recorded}, "
+            f"this install has {now}: continue it with optuna=={recorded}"
+        )
+
+
+def config_name(spec: SweepSpec, scenario: int, number: int) -> str:
+    """A racing search's n-th config of a scenario: ``config-3``, ``config-3-s1``."""
+    suffix = f"-s{scenario}" if len(spec.scenarios) > 1 else ""
+    return f"config-{number}{suffix}"
+
+
+def with_proposals(
+    plan: dict[str, Any],
+    spec: SweepSpec,
+    scenario: int,
+    proposals: list[dict[str, Any]],
+    round_index: int,
+) -> dict[str, Any]:
+    """The plan with ``proposals`` (the sampler's params, in order) as new configs of
+    ``scenario`` that join at round ``round_index``. A proposal equal to a config already
+    tried in the scenario is recorded as its duplicate, and not run."""
+    candidates = list(plan["candidates"])
+    configs = dict(plan["configs"])
+    sigma = spec.scenarios[scenario]
+    for params in proposals:
+        mine = [c for c in candidates if c["scenario"] == scenario]
+        twin = next((c for c in mine if c["params"] == params), None)
+        number = len(mine)
+        run = f"candidate-{len(candidates)}"
+        trial_config = spec.scenario_trial(sigma).with_overrides(params).to_dict()
+        candidates.append(
+            {
+                "run": run,
+                "rank_searched": len(candidates) + 1,
+                "trial_id": config_name(spec, scenario, number),
+                "scenario": scenario,
+                "obs_noise_std": sigma,
+                "params": params,
+                "source": "racing search",
+                "searched": None,
+                "joined": round_index,
+                "number": number,
+                "duplicate_of": twin["trial_id"] if twin else None,
+                "trial_config": trial_config,
+            }
+        )
+        configs[run] = trial_config
+    return {**plan, "candidates": candidates, "configs": configs}
+
+
+Proposer = Callable[[SweepSpec, int, list[dict[str, Any]], int], list[dict[str, Any]]]
+
+
+def plan_round(
+    spec: SweepSpec,
+    plan: dict[str, Any],
+    state: dict[str, Any],
+    index: int,
+    propose: Proposer,
+) -> tuple[dict[str, Any], list[str]]:
+    """Round ``index`` of a racing search: the plan with the new configs the state asks
+    for (``propose``: :func:`aesweep.search.propose`), unless the plan holds them already
+    (written before a crash), and the runs of the round's configs (a proposal that
+    repeats a tried config is recorded, not run). The same plan object back: nothing new."""
+    if not any(c["joined"] == index for c in plan["candidates"]):
+        for scenario, count in sorted(state["search"]["to_ask"].items()):
+            if not count:
+                continue
+            rows = sorted(state["candidates"], key=lambda r: r["rank_searched"])
+            known = [
+                {"params": row["params"], "value": None if row["live"] else learnt_value(row)}
+                for row in rows
+                if row["scenario"] == int(scenario)
+            ]
+            proposals = propose(spec, int(scenario), known, count)
+            plan = with_proposals(plan, spec, int(scenario), proposals, index)
+    new = [c["run"] for c in plan["candidates"] if c["joined"] == index and not c["duplicate_of"]]
+    return plan, [*(n for n in state["live"] if n not in new), *new]
+
+
+def learnt_value(row: dict[str, Any]) -> float | None:
+    """What the sampler learns of a stopped config: its mean Δ over all its seeds (a
+    config that never ran, a duplicate: nothing)."""
+    return float(row["decision"]["mean"]) if row["seeds"] else None
+
+
+def _search_progress(
+    plan: dict[str, Any], rows: list[dict[str, Any]], rounds: list[dict[str, Any]]
+) -> tuple[list[str], dict[int, int], dict[str, str]]:
+    """After the finished ``rounds``: the configs that go on, how many new ones each
+    scenario asks the sampler for (0 for a scenario whose search is over), and why each
+    config that stopped undecided was dropped.
+
+    The policy's steps (:func:`aesweep.racing.next_round`) replayed round by round from
+    the rounds alone (a config's standing after round r: its mean Δ over its seeds up to
+    r; its verdict, the one it stopped with if r was its last round, else undecided), so
+    a resumed search takes the steps a calm one took. Each round must hold the configs
+    the step before it chose, else SweepError: the policy that ran it was another."""
+    policy = search_policy(plan)
+    by_run = {row["run"]: row for row in rows}
+    per_round = plan["settings"]["round_seeds"]
+    last_ran: dict[str, int] = {}
+    for record in rounds:
+        for name in [*record["runs"], *record.get("failed", {})]:
+            last_ran[name] = record["round"]
+    steps: dict[int, racing.Step] = {}
+    why: dict[str, str] = {}
+    for scenario in sorted({int(k) for k in plan["baselines"]}):
+        step = racing.Step(new=min(policy.pool, policy.num_samples))
+        mine = [c for c in plan["candidates"] if c["scenario"] == scenario]
+        for record in rounds:
+            if step.finished:
+                break
+            r = record["round"]
+            ran = [
+                c["run"]
+                for c in mine
+                if c["run"] in record["runs"] or c["run"] in record.get("failed", {})
+            ]
+            chosen = step.go_on + [
+                c["run"] for c in mine if c["joined"] == r and not c["duplicate_of"]
+            ]
+            if sorted(ran) != sorted(chosen):
+                raise SweepError(
+                    f"round {r + 1} ran {', '.join(sorted(ran)) or 'none'} of scenario "
+                    f"{scenario}, but this install's racing policy chooses "
+                    f"{', '.join(sorted(chosen)) or 'none'}: the search ran under another "
+                    "policy; continue it from the commit it started on"
+                )
+            standings = []
+            for name in ran:
+                row = by_run[name]
+                seeds = per_round * sum(run <= r for run in row["rounds"])
+                mean = float(np.mean(row["deltas"][:seeds])) if seeds else -np.inf
+                stopped = last_ran[name] == r
+                verdict = row["verdict"] if stopped else "undecided"
+                marginal = bool(stopped and row["marginal"])
+                standings.append(racing.Standing(name, verdict, mean, seeds, marginal))
+            tried = sum(c["joined"] <= r for c in mine)
+            step = racing.next_round(policy, standings, tried)
+            for s in standings:
+                if s.name in step.dropped:
+                    why[s.name] = _drop_reason(policy, step, s)
+        steps[scenario] = step
+    go_on = [name for step in steps.values() for name in step.go_on]
+    return go_on, {scenario: step.new for scenario, step in steps.items()}, why
+
+
+def _drop_reason(policy: racing.RacingPolicy, step: racing.Step, s: racing.Standing) -> str:
+    """Why the policy stopped an undecided config (as status and report say it)."""
+    if step.found:
+        return f"the search ended at {', '.join(step.found)}"
+    if s.seeds >= policy.max_seeds:
+        return f"at max_seeds ({policy.max_seeds})"
+    if s.mean < policy.drop_below:
+        return f"mean Δ below {policy.drop_below:g}"
+    return f"not among the {policy.pool} most promising"
 
 
 def _agents(seed: int, seeds: int) -> set[int]:
@@ -938,6 +1216,26 @@ def race_state(
                 for m, sg in secondary
             }
         rows.append(row)
+    search = None
+    if is_search_plan(plan):  # who goes on is the racing policy's, not every undecided
+        go_on, to_ask, why = _search_progress(plan, rows, rounds)
+        # The next round's new configs, once the plan holds them, run in it too.
+        joining = {
+            c["run"]
+            for c in plan["candidates"]
+            if c["joined"] == len(rounds) and not c["duplicate_of"]
+        }
+        for row in rows:
+            row["live"] = row["run"] in go_on or row["run"] in joining
+            row["dropped"] = why.get(row["run"]) if row["verdict"] == "undecided" else None
+        search = {
+            **plan["search"],
+            "tried": {
+                str(k): sum(c["scenario"] == int(k) for c in plan["candidates"])
+                for k in plan["baselines"]
+            },
+            "to_ask": {str(k): v for k, v in to_ask.items()},
+        }
 
     def order(row: dict[str, Any]) -> tuple[Any, ...]:
         # Decided better first (a marginal better after the others: best.yaml takes a
@@ -961,13 +1259,14 @@ def race_state(
     # the winner's-curse pick the race exists to avoid (best.yaml is then the baseline).
     best = better[0] if better else None
     live = [r["run"] for r in ranked if r["live"]]
-    finished = not live or len(rounds) >= planned_rounds(plan)
+    more = bool(search and any(search["to_ask"].values()))
+    finished = (not live and not more) or len(rounds) >= planned_rounds(plan)
     return {
         "format": PLAN_FORMAT,
         "settings": s,
         "alpha_each": plan["alpha_each"],
         "rounds_done": len(rounds),
-        "rounds_planned": planned_rounds(plan),
+        "rounds_planned": None if search else planned_rounds(plan),
         "round_seeds": [r["seed"] for r in plan["rounds"][: len(rounds)]],
         "finished": finished,
         "live": [] if finished else live,
@@ -990,15 +1289,17 @@ def race_state(
             }
             for key, ref in plan["baselines"].items()
         },
-        "cost": cost(plan, rounds),
+        "cost": cost(plan, rounds, fixed=search is None),
+        **({"search": search} if search else {}),
         "code": plan["code"],
         "code_history": plan.get("code_history", []),
     }
 
 
-def cost(plan: dict[str, Any], rounds: list[dict[str, Any]]) -> dict[str, Any]:
+def cost(plan: dict[str, Any], rounds: list[dict[str, Any]], fixed: bool = True) -> dict[str, Any]:
     """Seeds and core-hours the race used, against a fixed design of every candidate and
-    baseline on ``max_seeds`` seeds (its core time estimated per seed from the runs)."""
+    baseline on ``max_seeds`` seeds (its core time estimated per seed from the runs);
+    ``fixed`` False (a racing search, whose candidates grow as it goes): no such figure."""
     s = plan["settings"]
     arms = [c["run"] for c in plan["candidates"]] + [b["run"] for b in plan["baselines"].values()]
     used_seeds = 0
@@ -1022,10 +1323,12 @@ def cost(plan: dict[str, Any], rounds: list[dict[str, Any]]) -> dict[str, Any]:
     if per_arm:
         typical = float(np.mean(list(per_arm.values())))
         fixed_s = sum(per_arm.get(a, typical) for a in arms) * s["max_seeds"]
+    if not fixed:
+        fixed_s = None
     return {
         "seeds": used_seeds,
         "cached_seeds": cached_seeds,
-        "fixed_design_seeds": len(arms) * s["max_seeds"],
+        "fixed_design_seeds": len(arms) * s["max_seeds"] if fixed else None,
         "core_hours": core_s / 3600,
         "fixed_design_core_hours": None if fixed_s is None else fixed_s / 3600,
     }
@@ -1037,6 +1340,10 @@ def verdict_text(row: dict[str, Any], delta: float) -> str:
         return f"failed: {row['failure']}"
     if row["verdict"] == "undecided" and row["live"]:
         return "racing"
+    if row.get("duplicate_of"):
+        return f"not run: the sampler proposed {row['duplicate_of']}'s config again"
+    if row.get("dropped"):
+        return f"undecided, dropped after {row['seeds']} seeds ({row['dropped']})"
     text = row["verdict"]
     if row["verdict"] == "equivalent":
         text = f"equivalent (no effect larger than ±{delta:g})"
@@ -1052,10 +1359,17 @@ def level_text(confirmation: dict[str, Any]) -> str:
     """The level of the sequences shown: each candidate's is 1 − α/m; only all m together
     are a 1 − α family (Bonferroni), so "a 95 % sequence" would overstate each one's width."""
     each, alpha = confirmation["alpha_each"], confirmation["settings"]["alpha"]
-    m = len(confirmation["candidates"])
+    m = family_size(confirmation)
     if m <= 1:
         return f"{_percent(1 - each)} sequence"
     return f"{_percent(1 - each)} sequence each ({_percent(1 - alpha)} for all {m} at once)"
+
+
+def family_size(confirmation: dict[str, Any]) -> int:
+    """How many configs the race's α is shared over: its candidates, or, in a racing
+    search, every config it may try (``num_samples`` × scenarios)."""
+    search = confirmation.get("search")
+    return int(search["family"]) if search else len(confirmation["candidates"])
 
 
 def _percent(level: float) -> str:
@@ -1113,7 +1427,9 @@ def best_choice(
                 f"{s['metric']} Δ {bounds_text(best['decision'], s['delta'])} on {best['seeds']} "
                 f"fresh seeds ({level_text(confirmation)})"
             )
-            where = "listed" if best.get("source") in ("spec", "file") else "searched rank"
+            where = {"spec": "listed", "file": "listed", "racing search": "proposed"}.get(
+                best.get("source"), "searched rank"
+            )
             marginal = f" ({verdict_text(best, s['delta'])})" if best.get("marginal") else ""
             header = (
                 f"# decided better than the baseline in the race of sweep {spec.name!r}{marginal}: "

@@ -25,6 +25,7 @@ from matplotlib.ticker import LogLocator, MaxNLocator
 from aesweep import results
 from aesweep.confirm import (
     bounds_text,
+    family_size,
     is_race,
     level_text,
     load_confirmation,
@@ -426,6 +427,11 @@ def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
         text = (
             f"# Race `{spec.name}`\n\nA race spec: its candidates ({candidates}) raced as given.\n"
         )
+    elif spec.is_racing_search:  # the search is the race below
+        text = (
+            f"# Racing search `{spec.name}`\n\nConfigs raced against the paired baseline as "
+            'the sampler proposed them (`search.race`; docs/race.md, "The racing search").\n'
+        )
     else:
         text = _markdown(spec, summary, ranked, full, baselines, plots, early, paired)
     confirmation = load_confirmation(exp_dir)
@@ -450,8 +456,16 @@ def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
         )
     s = confirmation["settings"]
     metric = s["metric"]
-    listed = any(row.get("source") == "spec" for row in confirmation["candidates"])
+    search = confirmation.get("search")
+    listed = bool(search) or any(row.get("source") == "spec" for row in confirmation["candidates"])
     who = "The race spec's candidates" if listed else "The top configs of each scenario"
+    if search:
+        who = (
+            f"Configs proposed by the {search['sampler']} sampler (at most {search['pool']} a "
+            f"round, dropped when their mean Δ fell below {search['futility']:g}"
+            + (", the search over at the first decided better" if search["stop_at_better"] else "")
+            + "),"
+        )
     whose = "the scenario's" if listed else "that scenario's"
     state = "finished" if confirmation["finished"] else "still racing"
     cost = confirmation["cost"]
@@ -459,13 +473,16 @@ def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
     lines = [
         "## The race on fresh seeds",
         "",
-        f"{who} raced against {whose} baseline on seeds "
-        f"no searched trial used: rounds of {s['round_seeds']} seeds up to {s['max_seeds']}, "
-        f"{s['episodes']} episodes ({state}: {confirmation['rounds_done']} of "
-        f"{confirmation['rounds_planned']} rounds). Δ = {metric} of the candidate − the "
+        f"{who} raced against {whose} baseline on "
+        + ("fresh seeds, disjoint across rounds" if search else "seeds no searched trial used")
+        + f": rounds of {s['round_seeds']} seeds up to {s['max_seeds']}, "
+        f"{s['episodes']} episodes ({state}: {confirmation['rounds_done']} "
+        + ("rounds" if search else f"of {confirmation['rounds_planned']} rounds")
+        + f"). Δ = {metric} of the candidate − the "
         f"baseline's on the same seed (> 0 better), with its anytime-valid "
         f"{level_text(confirmation)}: α {s['alpha']:g} over all "
-        f"{len(confirmation['candidates'])} candidates ({confirmation['alpha_each']:.3g} "
+        f"{family_size(confirmation)} "
+        f"{'configs it may try' if search else 'candidates'} ({confirmation['alpha_each']:.3g} "
         f"each); equivalent means no effect larger than ±{s['delta']:g} "
         "(docs/race.md in the aesweep repository says what a decision means). The best of many "
         "noisy trials is biased upward: quote the decisions and their sequences, not the "
@@ -493,9 +510,14 @@ def _confirmed_markdown(confirmation: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        f"Seeds run: {cost['seeds']}, against {cost['fixed_design_seeds']} for a fixed "
-        f"design of every arm on {s['max_seeds']} seeds; core-hours {cost['core_hours']:.2f}"
-        + (f" against about {fixed:.2f}." if fixed is not None else "."),
+        (
+            f"Seeds run: {cost['seeds']}; core-hours {cost['core_hours']:.2f}."
+            if cost["fixed_design_seeds"] is None
+            else f"Seeds run: {cost['seeds']}, against {cost['fixed_design_seeds']} for a "
+            f"fixed design of every arm on {s['max_seeds']} seeds; core-hours "
+            f"{cost['core_hours']:.2f}"
+            + (f" against about {fixed:.2f}." if fixed is not None else ".")
+        ),
         "",
     ]
     if confirmation["finished"] and not confirmation["best_decided"]:

@@ -346,7 +346,9 @@ def summarize(exp_dir: AnyPath) -> dict[str, Any]:
     trials: list[dict[str, Any]] = []
     baselines = []
     driven = lease.live_driver(exp_dir) is not None
-    for index, sigma in enumerate(spec.scenarios):
+    # A racing search runs no Tune search: its configs and baselines are its race's.
+    scenarios = () if spec.is_racing_search else spec.scenarios
+    for index, sigma in enumerate(scenarios):
         base = spec.scenario_trial(sigma)
         baseline = None
         if spec.baseline:
@@ -425,6 +427,7 @@ def summarize(exp_dir: AnyPath) -> dict[str, Any]:
         "num_trials": len(trials),
         "planned_trials": 0 if spec.is_race else spec.num_samples * len(spec.scenarios),
         "race_spec": spec.is_race,  # no search: its candidates are raced as given
+        "racing_search": spec.is_racing_search,  # the search is the race (confirm.json)
         "status_counts": _counts(t["status"] for t in trials),
         "ranking": ranking_text(spec),
         "trials": trials,

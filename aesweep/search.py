@@ -15,13 +15,15 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import optuna
 from ray.tune.search import Searcher
 from ray.tune.search.optuna import OptunaSearch
 
 from aesweep import failpoints
-from aesweep.results import BASELINE_PARAM, JOURNAL_FILE, SweepError
-from aesweep.space import ParamSpec, SweepSpec
+from aesweep.confirm import learnt_value
+from aesweep.results import BASELINE_PARAM, JOURNAL_FILE, SweepError, study_name
+from aesweep.space import ParamSpec, SweepSpec, grid_points
 from aesweep.store import AnyPath, StorePath, local_mirror
 
 
@@ -363,3 +365,108 @@ def journal_storage(exp_dir: AnyPath) -> optuna.storages.BaseStorage:
     from optuna.storages.journal import JournalFileBackend
 
     return optuna.storages.JournalStorage(JournalFileBackend(str(journal_file(exp_dir))))
+
+
+# ---------------------------------------------------------------------------
+# The racing search's sampler: asked between rounds, by the driver, from the plan
+
+RACED_ATTR = "aesweep_config"  # a racing search's config, on its trial in the journal
+
+
+def propose(
+    spec: SweepSpec, scenario: int, configs: list[dict[str, Any]], count: int
+) -> list[dict[str, Any]]:
+    """The sampler's next ``count`` configs for a racing search's ``scenario``.
+
+    ``configs``: every config of the scenario so far, in proposal order, each with its
+    ``params`` and ``value`` (its mean Δ over all its seeds when it stopped; None while
+    it runs). A grid: its points in a permutation seeded by (search seed, scenario), each
+    once. Else the n-th proposal is one ask of a fresh sampler seeded by (search seed,
+    scenario, n) on a study that holds those configs (stopped ones COMPLETE with their
+    value, running ones and this call's earlier proposals RUNNING): a function of the
+    plan alone, so a resumed driver proposes what the calm one did. The value the
+    sampler learns from is the mean Δ over every seed the config ran, more seeds for the
+    promising ones."""
+    if spec.is_grid:  # every point once, in an order seeded per scenario
+        points = grid_points(spec)
+        order = np.random.default_rng([spec.search.seed, scenario]).permutation(len(points))
+        start = len(configs)
+        return [dict(points[int(i)]) for i in order[start : start + count]]
+    distributions = {p.path: distribution(p) for p in spec.space}
+    known = [dict(c) for c in configs]
+    out: list[dict[str, Any]] = []
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # "a new study created"
+    try:
+        for _ in range(count):
+            n = len(known)
+            seed = int(np.random.SeedSequence([spec.search.seed, scenario, n]).generate_state(1)[0])
+            study = optuna.create_study(direction="maximize", sampler=sampler(spec, seed))
+            for c in known:
+                done = c.get("value") is not None
+                study.add_trial(
+                    optuna.trial.create_trial(
+                        params=c["params"],
+                        distributions=distributions,
+                        value=float(c["value"]) if done else None,
+                        state=optuna.trial.TrialState.COMPLETE
+                        if done
+                        else optuna.trial.TrialState.RUNNING,
+                    )
+                )
+            with warnings.catch_warnings():  # a grid asked past its end says so
+                warnings.simplefilter("ignore")
+                params = dict(study.ask(fixed_distributions=distributions).params)
+            out.append(params)
+            known.append({"params": params, "value": None})
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+    return out
+
+
+def record_stopped(exp_dir: AnyPath, spec: SweepSpec, state: dict[str, Any]) -> int:
+    """Each stopped config of a racing search as a COMPLETE trial of its scenario's study
+    in the sweep's Optuna journal (for optuna-dashboard), once: its value the mean Δ
+    over all its seeds, its intermediate values the mean Δ after each round. Returns
+    how many were added."""
+    storage = journal_storage(exp_dir)
+    distributions = {p.path: distribution(p) for p in spec.space}
+    per_round = int(state["settings"]["round_seeds"])
+    added = 0
+    for scenario in range(len(spec.scenarios)):
+        rows = [
+            r
+            for r in state["candidates"]
+            if r["scenario"] == scenario and not r["live"] and r["seeds"] > 0
+        ]
+        if not rows:
+            continue
+        study = optuna.create_study(
+            study_name=study_name(spec.name, scenario),
+            storage=storage,
+            direction="maximize",
+            load_if_exists=True,
+        )
+        there = {t.user_attrs.get(RACED_ATTR) for t in study.get_trials(deepcopy=False)}
+        for row in sorted(rows, key=lambda r: r["rank_searched"]):
+            if row["trial_id"] in there:
+                continue
+            deltas = row["deltas"]
+            steps = range(per_round, len(deltas) + 1, per_round)
+            study.add_trial(
+                optuna.trial.create_trial(
+                    params=row["params"],
+                    distributions=distributions,
+                    value=learnt_value(row),
+                    intermediate_values={k: float(np.mean(deltas[:k])) for k in steps},
+                    user_attrs={
+                        RACED_ATTR: row["trial_id"],
+                        "verdict": row["verdict"],
+                        "seeds": row["seeds"],
+                    },
+                )
+            )
+            added += 1
+    if added and isinstance(exp_dir, StorePath):
+        push_journal(exp_dir)
+    return added

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
-from aesweep import race
+from aesweep import race, racing
 from aesweep.config import (
     MAX_EPISODES,
     MAX_SEEDS,
@@ -253,6 +253,61 @@ def build_confirm(data: Any, trial: TrialConfig, path: str = "confirm") -> Confi
 
 
 @dataclass(frozen=True)
+class RaceSearchConfig:
+    """A racing search (``search.race``, docs/race.md "The racing search"): configs
+    proposed by the sampler are raced as they come against the paired baseline, in
+    rounds of ``round_seeds`` fresh seeds shared by every config in the round, each
+    decided after each of its rounds at α over ``num_samples`` × scenarios; at most
+    ``pool`` configs a round; a config whose mean Δ is below ``futility`` (None: δ/2) is
+    dropped; with ``stop_at_better``, the first config decided better ends the search
+    (:mod:`aesweep.racing`). The race's own fields mean what they mean in ``confirm``."""
+
+    round_seeds: int = field(default=racing.DEFAULT_ROUND_SEEDS, metadata=_size(MAX_SEEDS, low=2))
+    max_seeds: int = field(default=64, metadata=_size(MAX_RACE_SEEDS, low=2))
+    alpha: float = field(default=0.05, metadata=_rules(in_open(0.0, 0.5)))
+    delta: float | None = field(default=None, metadata=_rules(greater_than(0.0)))
+    metric: str = "auc"
+    episodes: int | None = field(default=None, metadata=_size(MAX_EPISODES))  # None: budget
+    spending: str | None = None  # None: racing.DEFAULT_SPENDING
+    pool: int = field(default=racing.DEFAULT_POOL, metadata=_size(MAX_CONCURRENT))
+    futility: float | None = None
+    stop_at_better: bool = True
+
+    def resolved(self) -> dict[str, Any]:
+        """The settings with their defaults filled in (as ``aesweep validate`` shows)."""
+        delta = self.delta if self.delta is not None else race.DEFAULT_DELTA
+        return {
+            **self.__dict__,
+            "delta": delta,
+            "spending": self.spending or racing.DEFAULT_SPENDING,
+            "futility": self.futility if self.futility is not None else delta / 2,
+        }
+
+    def as_confirm(self) -> ConfirmConfig:
+        """The race's own fields, as a ``confirm`` (whose rules they follow)."""
+        return ConfirmConfig(
+            round_seeds=self.round_seeds,
+            max_seeds=self.max_seeds,
+            alpha=self.alpha,
+            delta=self.delta,
+            metric=self.metric,
+            episodes=self.episodes,
+            spending=self.spending or racing.DEFAULT_SPENDING,
+        )
+
+
+_POLICY_KEYS = ("pool", "futility", "stop_at_better")
+
+
+def build_race_search(data: Any, trial: TrialConfig, path: str = "search.race") -> RaceSearchConfig:
+    """``search.race``, validated: the race's fields by :func:`build_confirm`'s rules."""
+    config = build(RaceSearchConfig, data, path)
+    given = {k: v for k, v in (data or {}).items() if k not in _POLICY_KEYS}
+    build_confirm({"spending": racing.DEFAULT_SPENDING, **given}, trial, path)
+    return config
+
+
+@dataclass(frozen=True)
 class ResourcesConfig:
     cpus_per_trial: float = field(
         default=1.0, metadata=_rules(greater_than(0.0), at_most(MAX_CPUS_PER_TRIAL))
@@ -288,11 +343,17 @@ class SweepSpec:
     max_failures: int
     confirm: ConfirmConfig | None = None
     candidates: tuple[Candidate, ...] = ()
+    race_search: RaceSearchConfig | None = None  # search.race: the search races
 
     @property
     def is_race(self) -> bool:
         """A race spec: no search, its ``candidates`` raced as given."""
         return bool(self.candidates)
+
+    @property
+    def is_racing_search(self) -> bool:
+        """A racing search (``search.race``): configs raced as the sampler proposes them."""
+        return self.race_search is not None
 
     @property
     def is_grid(self) -> bool:
@@ -322,6 +383,7 @@ class SweepSpec:
                 "num_samples": self.num_samples,
                 "max_concurrent": self.search.max_concurrent,
                 "seed": self.search.seed,
+                **({"race": self.race_search.resolved()} if self.race_search else {}),
             },
             "objective": [{"metric": o.metric, "mode": o.mode} for o in self.objectives],
             "scheduler": self.scheduler.__dict__,
@@ -331,7 +393,12 @@ class SweepSpec:
             "report_every": self.report_every,
             "checkpoint_every": self.checkpoint_every,
             "max_failures": self.max_failures,
-            "confirm": self.confirm.__dict__ if self.confirm else None,
+            "confirm": {
+                **self.confirm.__dict__,
+                "spending": self.confirm.spending or race.DEFAULT_SPENDING,
+            }
+            if self.confirm
+            else None,
             **({"candidates": [c.to_dict() for c in self.candidates]} if self.is_race else {}),
         }
 
@@ -639,7 +706,12 @@ def sweep_spec_from_dict(
     if space:
         _check_space_memory(trial, space)
 
-    search = build(SearchConfig, data.get("search"), "search")
+    raw_search = data.get("search")
+    race_data = None
+    if isinstance(raw_search, dict) and "race" in raw_search:
+        race_data = raw_search["race"]
+        raw_search = {k: v for k, v in raw_search.items() if k != "race"}
+    search = build(SearchConfig, raw_search, "search")
     objectives = _parse_objectives(data.get("objective"))
     if len(objectives) > 1 and search.sampler not in ("nsga2", "random", "qmc", "tpe", "gp"):
         raise ConfigError(
@@ -687,6 +759,13 @@ def sweep_spec_from_dict(
     if confirm is not None and new_race:
         raced = (len(candidates) if candidates else confirm.top) * len(scenarios)
         check_decidable(confirm, raced, "confirm")
+    race_search = None
+    if race_data is not None:
+        race_search = build_race_search(race_data, trial)
+        _check_racing_search(data, search, scheduler, baseline, candidates, objectives)
+        if new_race:
+            family = (grid or search.num_samples) * len(scenarios)
+            check_decidable(race_search.as_confirm(), family, "search.race")
 
     counts = {}
     for key, default, low, high in (
@@ -714,7 +793,52 @@ def sweep_spec_from_dict(
         max_failures=counts["max_failures"],
         confirm=confirm,
         candidates=candidates,
+        race_search=race_search,
     )
+
+
+def _check_racing_search(
+    data: dict[str, Any],
+    search: SearchConfig,
+    scheduler: SchedulerConfig,
+    baseline: bool,
+    candidates: tuple[Candidate, ...],
+    objectives: tuple[Objective, ...],
+) -> None:
+    """What a racing search cannot be combined with, each refused in one line."""
+    if not baseline:
+        raise ConfigError(
+            "search.race", "races every config against the paired baseline: set `baseline: true`"
+        )
+    if candidates:
+        raise ConfigError("search.race", "a race spec races its candidates: drop search.race")
+    if data.get("confirm") is not None:
+        raise ConfigError(
+            "confirm", "a racing search is its own race: drop `confirm` (search.race sets it)"
+        )
+    if "objective" in data:
+        raise ConfigError(
+            "objective",
+            "a racing search ranks configs by the mean Δ of search.race.metric: drop `objective`",
+        )
+    if scheduler.type != "none":
+        raise ConfigError(
+            "scheduler",
+            "a racing search runs every config of a round to its full budget, paired with the "
+            "baseline on the same seeds: ASHA cannot stop one early there (drop `scheduler`)",
+        )
+    why = {
+        "nsga2": "optimises several objectives; a racing search has one (the mean Δ)",
+        "qmc": "keeps its place in the sequence in the study, which a racing search "
+        "rebuilds for every proposal",
+        "cmaes": "keeps its generations in the study, which a racing search rebuilds for "
+        "every proposal",
+    }
+    if search.sampler in why:
+        raise ConfigError(
+            "search.sampler",
+            f"{search.sampler!r} {why[search.sampler]}: use tpe, gp, random or a grid",
+        )
 
 
 def check_decidable(confirm: ConfirmConfig, candidates: int, path: str) -> None:

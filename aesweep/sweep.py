@@ -56,8 +56,10 @@ from aesweep.search import (
     distribution,
     history_independent,
     journal_storage,
+    propose,
     pull_journal,
     push_journal,
+    record_stopped,
     sampler,
 )
 from aesweep.space import SweepSpec
@@ -341,6 +343,8 @@ def run_experiment(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
     spec = load_experiment_spec(exp_dir)
     cache = BaselineCache(exp_dir.parent / "baselines")
     pull_journal(exp_dir)
+    if spec.is_racing_search:  # the search is a race: no Tune experiment per scenario
+        return run_racing_search(exp_dir, say)
     for index in range(0 if spec.is_race else len(spec.scenarios)):  # a race spec: no search
         # Finished: every trial, and the baseline's own trial (it may end last).
         has_baseline = not spec.baseline or (
@@ -417,6 +421,11 @@ def run_confirm(
     this code first, and the race goes on under it only if they give the stored numbers.
     """
     spec = load_experiment_spec(exp_dir)
+    if spec.is_racing_search:
+        raise SweepError(
+            f"{exp_dir} is a racing search: its search is the race; `aesweep resume "
+            f"{exp_dir}` continues it"
+        )
     folder = exp_dir / confirm.CONFIRM_DIR
     overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     plan = confirm.load_plan(exp_dir)
@@ -471,6 +480,79 @@ def run_confirm(
         say(_round_line(state))
         failpoints.hit("race-between-rounds", round=len(rounds))
     return write_outputs(exp_dir)
+
+
+def run_racing_search(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
+    """Run (or continue) a racing search (``search.race``, :mod:`aesweep.racing`).
+
+    Round by round: the sampler proposes new configs to fill the pool (from the plan
+    alone, :func:`aesweep.search.propose`; written to the plan before the round runs);
+    the live configs and each scenario's baseline run on the round's fresh seeds as one
+    Tune experiment, exactly as a race's round (:func:`_run_round`); then every config
+    that ran is decided, the policy says who goes on, and the stopped configs are told
+    to the Optuna journal. A resume continues from ``confirm/plan.json`` and the rounds
+    kept, taking the steps a calm run takes.
+    """
+    spec = load_experiment_spec(exp_dir)
+    folder = exp_dir / confirm.CONFIRM_DIR
+    code = code_fingerprint(spec.trial.scenario.backend)
+    plan = confirm.load_plan(exp_dir)
+    if plan is None:
+        earlier = confirm.earlier_races(exp_dir)
+        plan = confirm.make_search_plan(spec, code, earlier)
+        write_json_atomic(folder / confirm.PLAN_FILE, plan)
+    confirm.check_continue(exp_dir, spec, plan, {}, code)
+    confirm.check_search_continue(exp_dir, plan)
+    confirm.record_race(exp_dir, plan)
+    cache = BaselineCache(exp_dir.parent / "baselines")
+    rounds = confirm.load_rounds(exp_dir, plan)
+    say(f"racing search: {confirm.describe(plan)}; {len(rounds)} round(s) done")
+    while True:
+        state = confirm.race_state(spec, plan, rounds)
+        write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)
+        record_stopped(exp_dir, spec, state)
+        if state["finished"]:
+            break
+        index = len(rounds)
+        before = plan
+        plan, live = confirm.plan_round(spec, plan, state, index, propose)
+        if plan is not before:
+            write_json_atomic(folder / confirm.PLAN_FILE, plan)  # before the round runs
+            state = confirm.race_state(spec, plan, rounds)  # `status` shows the new configs
+            write_json_atomic(exp_dir / confirm.CONFIRM_FILE, state)
+        new = [c["run"] for c in plan["candidates"] if c["joined"] == index]
+        if live:
+            record = _run_round(spec, exp_dir, plan, index, live, cache, say)
+        else:  # every proposal a config tried already: a round that runs nothing
+            record = {
+                "round": index,
+                "seed": plan["rounds"][index]["seed"],
+                "runs": {},
+                "failed": {},
+            }
+        write_json_atomic(confirm.round_file(exp_dir, index), record)
+        rounds.append(record)
+        after = confirm.race_state(spec, plan, rounds)
+        say(_search_round_line(after, new, record))
+        failpoints.hit("race-between-rounds", round=len(rounds))
+    return write_outputs(exp_dir)
+
+
+def _search_round_line(state: dict[str, Any], new: list[str], record: dict[str, Any]) -> str:
+    """One line after a racing search's round: each config that ran in it."""
+    delta = state["settings"]["delta"]
+    names = {*record["runs"], *record.get("failed", {})}
+    ran = [r for r in state["candidates"] if r["run"] in names]
+    parts = [
+        f"{row['trial_id']}{' (new)' if row['run'] in new else ''} "
+        f"{confirm.verdict_text(row, delta)} {confirm.bounds_text(row['decision'], delta)} "
+        f"on {row['seeds']} seeds"
+        for row in sorted(ran, key=lambda r: r["rank_searched"])
+    ]
+    tried = sum(state["search"]["tried"].values())
+    return f"racing search: round {state['rounds_done']} done ({tried} config(s) tried): " + (
+        "; ".join(parts) or "nothing ran"
+    )
 
 
 def _adopt_code(
@@ -581,9 +663,14 @@ def _run_round(
         if n not in lineup["cached"] and not (fresh and (n in kept or n in kept_failed))
     ]
     uncached = [n for n in lineup["cached"] if n not in cached]  # the cache lost them
+    what = (
+        f"racing search: round {index + 1}"
+        if confirm.is_search_plan(plan)
+        else f"confirm: round {index + 1} of {confirm.planned_rounds(plan)}"
+    )
     say(
-        f"confirm: round {index + 1} of {confirm.planned_rounds(plan)} (trial seed {seed}): "
-        f"{len(names) - len(keys)} candidate(s), {len(keys)} baseline(s), {len(cached)} cached"
+        f"{what} (trial seed {seed}): {len(names) - len(keys)} candidate(s), "
+        f"{len(keys)} baseline(s), {len(cached)} cached"
     )
     configs = {n: confirm.run_config(plan, n, index).to_dict() for n in names}
     results: dict[str, dict[str, Any]] = {}
@@ -602,9 +689,10 @@ def _run_round(
         if n not in results and n not in failed and n not in cached and n not in kept
     ]
     if missing:
+        how = "resume" if confirm.is_search_plan(plan) else "confirm"
         raise SweepInterrupted(
             f"race round {index + 1} stopped before {', '.join(missing)} finished: "
-            f"`aesweep confirm {exp_dir}` continues it"
+            f"`aesweep {how} {exp_dir}` continues it"
         )
     record: dict[str, Any] = {
         "round": index,

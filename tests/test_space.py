@@ -30,7 +30,7 @@ def write(tmp_path: Path, text: str) -> Path:
 
 def test_shipped_search_spaces_are_valid() -> None:
     files = sorted((REPO / "search_spaces").glob("*.yaml"))
-    assert {f.name for f in files} >= {"smoke.yaml"}
+    assert {f.name for f in files} >= {"smoke.yaml", "smoke_race.yaml"}
     for f in files:
         spec = load_sweep_spec(f)
         assert (spec.is_race or spec.num_samples >= 1) and spec.trial.arm == "ae"

@@ -28,6 +28,7 @@ from aesweep.fingerprint import code_fingerprint, result_digest
 from aesweep.jsonio import read_json_settled
 from aesweep.race import decide
 from aesweep.results import load_experiment_spec, summarize
+from aesweep.search import journal_storage
 from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
 from tests.ray_cluster import episodes as scaled_episodes
 
@@ -1161,6 +1162,87 @@ def test_a_killed_race_continues_to_the_same_decisions(
     assert decisions(exp) == decisions(calm_dir) == decisions(moved)
     assert race_runs(exp) == race_runs(calm_dir) == race_runs(moved)
     assert len(race_runs(exp)["baseline-0"]) == 2  # both rounds ran
+
+
+RACING = """\
+search:
+  sampler: tpe
+  num_samples: 3
+  max_concurrent: 3
+  seed: 3
+  race: {round_seeds: 2, max_seeds: 4, alpha: 0.45, futility: -1000, stop_at_better: false}
+checkpoint_every: 1000
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_racing_search_takes_the_calm_searchs_steps(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """A racing search killed between rounds, then mid-round, then resumed: the same
+    configs proposed, run on the same seeds, to the same decisions as a calm run."""
+    # Three configs, at most two a round, each to 4 seeds (none dropped): four rounds,
+    # the third config joining in round 3. No checkpoint inside a run: a run in flight
+    # when the driver dies starts again, so every number can be compared exactly.
+    text = spec_text("racing", episodes=5).split("search:")[0] + RACING
+    (tmp_path / "space.yaml").write_text(text)
+    (tmp_path / "calm").mkdir()
+    (tmp_path / "calm" / "space.yaml").write_text(text)
+    calm = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path / "calm")
+    assert calm.returncode == 0, calm.stdout[-3000:] + calm.stderr[-3000:]
+    assert "racing search (finished): 4 round(s), 3 of up to 3 configs tried" in calm.stdout
+
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res"]
+    exp = tmp_path / "res" / "racing"
+    points = tmp_path / "points"
+
+    def killed_at(args: list[str], point: str) -> None:
+        driver = subprocess.Popen(
+            [*args, "--address", cluster.address],
+            cwd=tmp_path,
+            env={**cluster.client_env, failpoints.SPEC_VAR: point, failpoints.DIR_VAR: str(points)},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        failpoints.wait_held(points, point.split("=")[0], lambda: driver.poll() is None)
+        driver.send_signal(signal.SIGKILL)
+        driver.wait(timeout=60)
+
+    killed_at(cmd, "race-between-rounds=pause@round>=1")  # round 1 kept, round 2 planned?
+    assert (exp / "confirm/rounds/round-0.json").exists()
+    resume = [sys.executable, "-m", "aesweep.cli", "resume", str(exp)]
+    killed_at(resume, "race-run-kept=pause@round>=3")  # round 3 under way, config-2 in it
+    assert not (exp / "confirm/rounds/round-2.json").exists()
+    plan = json.loads((exp / "confirm/plan.json").read_text())
+    assert [c["joined"] for c in plan["candidates"]] == [0, 0, 2]
+    status = aesweep("status", str(exp), cwd=tmp_path)
+    assert status.returncode == 0 and "racing search (racing)" in status.stdout, status.stdout
+    assert "config-2" in status.stdout and "racing" in status.stdout
+
+    done = on_cluster(cluster, "resume", str(exp), cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+
+    def decisions(folder: Path) -> list[tuple[Any, ...]]:
+        race = json.loads((folder / "confirm.json").read_text())
+        return [
+            (r["trial_id"], r["params"], r["verdict"], r["deltas"], r["decision"], r["rounds"])
+            for r in race["candidates"]
+        ]
+
+    calm_dir = tmp_path / "calm" / "res" / "racing"
+    assert decisions(exp) == decisions(calm_dir)
+    assert race_runs(exp) == race_runs(calm_dir)
+    assert len(race_runs(exp)["baseline-0"]) == 4  # one baseline run a round, shared
+    # The stopped configs, each once, in the Optuna journal (optuna-dashboard shows them).
+    study = optuna.load_study(study_name="racing.scenario-0", storage=journal_storage(exp))
+    assert sorted(t.user_attrs["aesweep_config"] for t in study.trials) == [
+        "config-0",
+        "config-1",
+        "config-2",
+    ]
+    summary = json.loads((exp / "summary.json").read_text())
+    assert summary["racing_search"] and summary["confirmed"]["finished"]
+    assert yaml.safe_load((exp / "best.yaml").read_text())["arm"] in ("ae", "baseline")
 
 
 @pytest.mark.slow  # keeps the default suite under 10 min (9 min 52 s on a slow hour)
