@@ -458,7 +458,12 @@ def cmd_resume(args: argparse.Namespace) -> int:
     # answer is "it is driven", whatever the folder holds at this instant.
     with lease.hold(exp_dir, "resume"):  # refused, before Ray starts, while a driver lives
         scenarios = range(len(spec.scenarios))
-        finished = all(results.scenario_finished(spec, exp_dir, i) for i in scenarios)
+        if spec.is_racing_search:  # its search is its race
+            from aesweep.confirm import load_confirmation
+
+            finished = bool((load_confirmation(exp_dir) or {}).get("finished"))
+        else:
+            finished = all(results.scenario_finished(spec, exp_dir, i) for i in scenarios)
         if finished and (exp_dir / "summary.json").exists():
             print(f"{exp_dir}: the sweep already finished; nothing to resume")
             return 0

@@ -413,6 +413,7 @@ def make_search_plan(
         # Proposals to come depend on the sampler's code: a continue under another
         # Optuna would propose what a calm run would not (check_search_continue).
         "optuna": optuna_version(),
+        "numpy": importlib.metadata.version("numpy"),  # the proposals' seeded draws
     }
     search_policy(plan)  # a plan that makes no valid policy is never written
     return plan
@@ -426,12 +427,16 @@ def optuna_version() -> str:
 def check_search_continue(exp_dir: AnyPath, plan: dict[str, Any]) -> None:
     """Refuse, in one line, to continue a racing search under another Optuna: its
     proposals to come would not be the ones a calm run makes."""
-    recorded, now = plan["search"].get("optuna"), optuna_version()
-    if recorded is not None and recorded != now:
-        raise SweepError(
-            f"{exp_dir}: the racing search proposes its configs with Optuna {recorded}, "
-            f"this install has {now}: continue it with optuna=={recorded}"
-        )
+    for name, recorded in (
+        ("optuna", plan["search"].get("optuna")),
+        ("numpy", plan["search"].get("numpy")),
+    ):
+        now = importlib.metadata.version(name)
+        if recorded is not None and recorded != now:
+            raise SweepError(
+                f"{exp_dir}: the racing search proposes its configs with {name} {recorded}, "
+                f"this install has {now}: resume it with {name}=={recorded}"
+            )
 
 
 def config_name(spec: SweepSpec, scenario: int, number: int) -> str:
@@ -446,16 +451,18 @@ def with_proposals(
     scenario: int,
     proposals: list[dict[str, Any]],
     round_index: int,
+    failed: frozenset[str] = frozenset(),
 ) -> dict[str, Any]:
     """The plan with ``proposals`` (the sampler's params, in order) as new configs of
     ``scenario`` that join at round ``round_index``. A proposal equal to a config already
-    tried in the scenario is recorded as its duplicate, and not run."""
+    tried in the scenario is recorded as its duplicate, and not run; one equal to a config
+    in ``failed`` (lost with its round's baseline, say) runs again."""
     candidates = list(plan["candidates"])
     configs = dict(plan["configs"])
     sigma = spec.scenarios[scenario]
     for params in proposals:
         mine = [c for c in candidates if c["scenario"] == scenario]
-        twin = next((c for c in mine if c["params"] == params), None)
+        twin = next((c for c in mine if c["params"] == params and c["run"] not in failed), None)
         number = len(mine)
         run = f"candidate-{len(candidates)}"
         trial_config = spec.scenario_trial(sigma).with_overrides(params).to_dict()
@@ -504,7 +511,8 @@ def plan_round(
                 if row["scenario"] == int(scenario)
             ]
             proposals = propose(spec, int(scenario), known, count)
-            plan = with_proposals(plan, spec, int(scenario), proposals, index)
+            failed = frozenset(r["run"] for r in rows if r["verdict"] == "failed")
+            plan = with_proposals(plan, spec, int(scenario), proposals, index, failed)
     new = [c["run"] for c in plan["candidates"] if c["joined"] == index and not c["duplicate_of"]]
     return plan, [*(n for n in state["live"] if n not in new), *new]
 
@@ -571,21 +579,26 @@ def _search_progress(
             step = racing.next_round(policy, standings, tried)
             for s in standings:
                 if s.name in step.dropped:
-                    why[s.name] = _drop_reason(policy, step, s)
+                    why[s.name] = _drop_reason(policy, step, s, by_run)
         steps[scenario] = step
     go_on = [name for step in steps.values() for name in step.go_on]
     return go_on, {scenario: step.new for scenario, step in steps.items()}, why
 
 
-def _drop_reason(policy: racing.RacingPolicy, step: racing.Step, s: racing.Standing) -> str:
+def _drop_reason(
+    policy: racing.RacingPolicy,
+    step: racing.Step,
+    s: racing.Standing,
+    by_run: dict[str, dict[str, Any]],
+) -> str:
     """Why the policy stopped an undecided config (as status and report say it)."""
     if step.found:
-        return f"the search ended at {', '.join(step.found)}"
+        return f"the search ended at {', '.join(by_run[n]['trial_id'] for n in step.found)}"
     if s.seeds >= policy.max_seeds:
         return f"at max_seeds ({policy.max_seeds})"
     if s.mean < policy.drop_below:
         return f"mean Δ below {policy.drop_below:g}"
-    return f"not among the {policy.pool} most promising"
+    return f"not among the {policy.pool} most promising"  # (with keep < 1)
 
 
 def _agents(seed: int, seeds: int) -> set[int]:
@@ -778,6 +791,13 @@ def check_continue(
             f"move {folder} away to race anew"
         )
     change = code_change(plan["code"], code, "this install")
+    if change and not adopting and is_search_plan(plan):
+        raise SweepError(
+            f"{change}: a racing search pools every round's seeds, so it runs under one code "
+            f"and CPU capability; resume it from the commit it started on (or with "
+            f"ATEN_CPU_CAPABILITY={plan['code'].get('cpu_capability')}), or move {folder} "
+            "away to search anew"
+        )
     if change and not adopting:
         raise SweepError(
             f"{change}: a race pools every round's seeds, so it runs under one code and CPU "

@@ -381,8 +381,9 @@ def propose(
     ``configs``: every config of the scenario so far, in proposal order, each with its
     ``params`` and ``value`` (its mean Δ over all its seeds when it stopped; None while
     it runs). A grid: its points in a permutation seeded by (search seed, scenario), each
-    once. Else the n-th proposal is one ask of a fresh sampler seeded by (search seed,
-    scenario, n) on a study that holds those configs (stopped ones COMPLETE with their
+    once. Else the n-th proposal is an ask of a fresh sampler seeded by (search seed,
+    scenario, n, k), the first k that gives a config not tried yet (:func:`_ask_new`),
+    on a study that holds those configs (stopped ones COMPLETE with their
     value, running ones and this call's earlier proposals RUNNING): a function of the
     plan alone, so a resumed driver proposes what the calm one did. The value the
     sampler learns from is the mean Δ over every seed the config ran, more seeds for the
@@ -399,29 +400,50 @@ def propose(
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # "a new study created"
     try:
         for _ in range(count):
-            n = len(known)
-            seed = int(np.random.SeedSequence([spec.search.seed, scenario, n]).generate_state(1)[0])
-            study = optuna.create_study(direction="maximize", sampler=sampler(spec, seed))
-            for c in known:
-                done = c.get("value") is not None
-                study.add_trial(
-                    optuna.trial.create_trial(
-                        params=c["params"],
-                        distributions=distributions,
-                        value=float(c["value"]) if done else None,
-                        state=optuna.trial.TrialState.COMPLETE
-                        if done
-                        else optuna.trial.TrialState.RUNNING,
-                    )
-                )
-            with warnings.catch_warnings():  # a grid asked past its end says so
-                warnings.simplefilter("ignore")
-                params = dict(study.ask(fixed_distributions=distributions).params)
+            params = _ask_new(spec, scenario, known, distributions)
             out.append(params)
             known.append({"params": params, "value": None})
     finally:
         optuna.logging.set_verbosity(verbosity)
     return out
+
+
+ASKS_FOR_A_NEW_CONFIG = 20  # then a repeat is taken (a space of few configs, all tried)
+
+
+def _ask_new(
+    spec: SweepSpec,
+    scenario: int,
+    known: list[dict[str, Any]],
+    distributions: dict[str, optuna.distributions.BaseDistribution],
+) -> dict[str, Any]:
+    """One proposal: ask k of the n-th, from a sampler seeded by (search seed, scenario,
+    n, k), until it is a config not in ``known`` (a random startup repeats one often in a
+    small discrete space), at most ASKS_FOR_A_NEW_CONFIG times."""
+    n = len(known)
+    tried = [c["params"] for c in known]
+    params: dict[str, Any] = {}
+    for k in range(ASKS_FOR_A_NEW_CONFIG):
+        seed = int(np.random.SeedSequence([spec.search.seed, scenario, n, k]).generate_state(1)[0])
+        study = optuna.create_study(direction="maximize", sampler=sampler(spec, seed))
+        for c in known:
+            done = c.get("value") is not None
+            study.add_trial(
+                optuna.trial.create_trial(
+                    params=c["params"],
+                    distributions=distributions,
+                    value=float(c["value"]) if done else None,
+                    state=optuna.trial.TrialState.COMPLETE
+                    if done
+                    else optuna.trial.TrialState.RUNNING,
+                )
+            )
+        with warnings.catch_warnings():  # a multivariate TPE says it is experimental
+            warnings.simplefilter("ignore")
+            params = dict(study.ask(fixed_distributions=distributions).params)
+        if params not in tried:
+            break
+    return params
 
 
 def record_stopped(exp_dir: AnyPath, spec: SweepSpec, state: dict[str, Any]) -> int:

@@ -98,6 +98,9 @@ def test_a_clear_config_is_found_the_unpromising_dropped_on_fresh_shared_seeds(
             assert "dropped after 4 seeds (mean Δ below 10)" in confirm.verdict_text(row, 20)
         if row["seeds"]:
             assert not row["live"]
+    cut = [r for r in rows.values() if r["dropped"] and r["dropped"].startswith("the search")]
+    for row in cut:  # undecided when the find ended the search: named by the find's name
+        assert row["dropped"] == f"the search ended at {best['trial_id']}"
     # The search stopped at its find: the configs tried are fewer than it might try.
     assert state["search"]["tried"]["0"] <= 6 and not any(state["search"]["to_ask"].values())
     # Within a round every run shares the round's seeds; across rounds they are fresh.
@@ -135,6 +138,7 @@ def test_a_resumed_search_takes_the_calm_searchs_steps(tmp_path: Path) -> None:
 def test_proposals_follow_the_search_seed(tmp_path: Path) -> None:
     spec = make_spec(tmp_path)
     first = search.propose(spec, 0, [], 4)
+    assert len({p["ae.latent_dim"] for p in first}) == 4  # no repeat while others are left
     assert search.propose(spec, 0, [], 4) == first  # the same plan, the same proposals
     other = make_spec(tmp_path, SPEC.replace("seed: 3", "seed: 4"))
     assert search.propose(other, 0, [], 4) != first
@@ -219,7 +223,7 @@ def test_a_search_continued_under_another_optuna_is_refused(tmp_path: Path) -> N
     plan = confirm.make_search_plan(spec, code_fingerprint())
     confirm.check_search_continue(tmp_path, plan)  # the same: no complaint
     other = {**plan, "search": {**plan["search"], "optuna": "0.0.1"}}
-    with pytest.raises(SweepError, match=r"Optuna 0\.0\.1"):
+    with pytest.raises(SweepError, match=r"with optuna 0\.0\.1, this install has"):
         confirm.check_search_continue(tmp_path, other)
 
 
