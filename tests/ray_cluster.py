@@ -13,11 +13,13 @@ import time
 from pathlib import Path
 
 
-def episodes(n: int) -> int:
+def episodes(n: int, at_least: int = 3) -> int:
     """A fault test's budget of ``n`` episodes, scaled by AESWEEP_TEST_EPISODE_SCALE (to
-    show a test holds when its trials end sooner, as on a faster host; default 1)."""
+    show a test holds when its trials end sooner, as on a faster host; default 1), and
+    never below ``at_least`` (a spec's moving-average window: a budget below it is
+    refused before Ray starts)."""
     scale = float(os.environ.get("AESWEEP_TEST_EPISODE_SCALE", "1"))
-    return max(3, round(n * scale))
+    return max(at_least, round(n * scale))
 
 
 # The smallest real sweep: one trial of one seed, 3 episodes (format with name=...).

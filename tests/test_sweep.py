@@ -53,7 +53,9 @@ def spec_text(
         name=name,
         samples=samples,
         concurrent=concurrent,
-        episodes=scaled_episodes(episodes),
+        # Never below TINY_SWEEP's window of 5 when scaled (found: the race-kill test's 5
+        # episodes became 3 in fast mode, which the spec refuses).
+        episodes=scaled_episodes(episodes, at_least=max(3, min(5, episodes))),
         sampler=sampler,
     )
 
