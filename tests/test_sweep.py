@@ -1210,7 +1210,7 @@ def test_a_killed_racing_search_takes_the_calm_searchs_steps(
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=60)
 
-    killed_at(cmd, "race-between-rounds=pause@round>=1")  # round 1 kept, round 2 planned?
+    killed_at(cmd, "race-between-rounds=pause@round>=1")  # round 1 written, round 2 not planned yet
     assert (exp / "confirm/rounds/round-0.json").exists()
     resume = [sys.executable, "-m", "aesweep.cli", "resume", str(exp)]
     killed_at(resume, "race-run-kept=pause@round>=3")  # round 3 under way, config-2 in it
