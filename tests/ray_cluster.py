@@ -12,6 +12,11 @@ import sys
 import time
 from pathlib import Path
 
+# A bound on a hang, never on a run: far above what any host takes for a fault test's
+# whole sweep (a slowed host ran the slowest, the killed driver, in about 12 min), so a
+# slower host is never mistaken for a hung one.
+HANG_S = 3600.0
+
 
 def episodes(n: int, at_least: int = 3) -> int:
     """A fault test's budget of ``n`` episodes, scaled by AESWEEP_TEST_EPISODE_SCALE (to

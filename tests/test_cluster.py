@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from aesweep import failpoints
-from tests.ray_cluster import LocalCluster, episodes
+from tests.ray_cluster import HANG_S, LocalCluster, episodes
 
 SPEC = """\
 name: {name}
@@ -67,7 +67,7 @@ def run_sweep(
 def test_trials_spread_over_both_nodes(two_nodes: tuple[LocalCluster, int], tmp_path: Path) -> None:
     cluster, _ = two_nodes
     proc = run_sweep(cluster, tmp_path, "spread", episodes=20)
-    out, _ = proc.communicate(timeout=400)
+    out, _ = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 0, out.decode()[-3000:]
     summary = json.loads((tmp_path / "res" / "spread" / "summary.json").read_text())
     assert summary["status_counts"] == {"TERMINATED": 2}
@@ -97,7 +97,7 @@ def test_killed_worker_node_loses_nothing(
     assert cluster.kill_worker(worker) > 0
     for hold in failpoints.held(points):  # the head's trial goes on
         failpoints.release(hold)
-    out, _ = proc.communicate(timeout=600)
+    out, _ = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 0, out.decode()[-3000:]
     summary = json.loads((tmp_path / "res" / "nodekill" / "summary.json").read_text())
     assert summary["status_counts"] == {"TERMINATED": 2}

@@ -26,7 +26,7 @@ import yaml
 from aesweep import failpoints, store
 from aesweep.jsonio import read_json_settled, write_json_atomic
 from aesweep.results import BaselineCache
-from tests.ray_cluster import LocalCluster, free_port
+from tests.ray_cluster import HANG_S, LocalCluster, free_port
 from tests.test_sweep import spec_text
 
 BUCKET = "sweeps"
@@ -337,7 +337,7 @@ def run_cli(
     *args: str,
     cwd: Path,
     address: bool = True,
-    timeout: float = 600,
+    timeout: float = HANG_S,
     machine: str = "machine-a",
 ) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "aesweep.cli", *args]
@@ -525,7 +525,7 @@ def test_an_s3_outage_of_a_minute_is_ridden_out(
         assert proc.poll() is None, "the sweep ended during the outage"
     finally:
         s3.proc.send_signal(signal.SIGCONT)
-    proc.wait(timeout=600)
+    proc.wait(timeout=HANG_S)
     text = log.read_text()
     assert proc.returncode == 0, text[-3000:]
     assert "errored" not in text and "Traceback" not in text, text[-3000:]

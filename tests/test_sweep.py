@@ -29,7 +29,7 @@ from aesweep.jsonio import read_json_settled
 from aesweep.race import decide
 from aesweep.results import load_experiment_spec, summarize
 from aesweep.search import journal_storage
-from tests.ray_cluster import TINY_FIXED, LocalCluster, free_port
+from tests.ray_cluster import HANG_S, TINY_FIXED, LocalCluster, free_port
 from tests.ray_cluster import episodes as scaled_episodes
 
 TINY_SWEEP = """\
@@ -71,7 +71,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
 
 
 def aesweep(
-    *args: str, cwd: Path, timeout: float = 400, env: dict[str, str] | None = None
+    *args: str, cwd: Path, timeout: float = HANG_S, env: dict[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "aesweep.cli", *args]
     return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
@@ -81,7 +81,7 @@ def on_cluster(
     cluster: LocalCluster,
     *args: str,
     cwd: Path,
-    timeout: float = 400,
+    timeout: float = HANG_S,
     env: dict[str, str] | None = None,
 ) -> subprocess.CompletedProcess[str]:
     """``aesweep ARGS --address`` the cluster, by default as a client holding its token."""
@@ -335,7 +335,7 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
             time.sleep(failpoints.POLL_S)
 
     threading.Thread(target=release_all, daemon=True).start()
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=HANG_S)
     assert not (tmp_path / "res" / "resumable" / "summary.json").exists()
     # aesweep's own way to continue, not Tune's Tuner.restore hint.
     assert b"aesweep resume" in out and b"Tuner.restore(" not in out, out.decode()[-3000:]
@@ -577,7 +577,7 @@ max_failures: 6
         failpoints.switch_off(points, point)  # the retries pass it
         os.kill(hold.pid, signal.SIGKILL)
         killed.append(hold.pid)
-    out, _ = proc.communicate(timeout=400)
+    out, _ = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 0, out.decode()[-3000:]
     # Tune's table heads the retried trial "errored": aesweep says how it ended.
     assert b"retried from their checkpoints" in out and b"then finished" in out
@@ -691,7 +691,7 @@ checkpoint_every: 10
         finally:
             del ballast
         assert not failpoints.alive(pid), "Ray's memory monitor did not kill the trial"
-        proc.wait(timeout=300)
+        proc.wait(timeout=HANG_S)
         output = log.read_text()
         assert proc.returncode == 0, output[-3000:]
         assert "OutOfMemoryError" in output, "the trial ended, but not by Ray's memory monitor"
