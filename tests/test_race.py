@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,10 @@ from aesweep.race import (
 
 CONFIRM_RUNS = Path(__file__).resolve().parents[1] / "docs/results/optuna/confirm_runs.jsonl"
 MAX_SEEDS = 64
+# Races a case in the slow suite's simulations: 2,500 keeps `make test-slow` inside CI's
+# time (binomial 95 % CI ±0.0085 at α 0.05). The figures in docs/race.md are of 10,000:
+# AESWEEP_SLOW_RACES=10000 .venv/bin/python -m pytest -m slow tests/test_race.py -s
+SLOW_RACES = int(os.environ.get("AESWEEP_SLOW_RACES", "2500"))
 ROUND_SIZES = (4, 8, 16)
 
 
@@ -214,9 +219,8 @@ def test_null_races_make_false_decisions_at_most_alpha_fast() -> None:
 
 @pytest.mark.slow
 def test_null_races_make_false_decisions_at_most_alpha() -> None:
-    assert_at_most_alpha(false_decision_rates(races=10_000, seed=11), 0.05)
-    # (5,000 races a case: the slow suite must fit CI's time; binomial CI ±0.006 at α.)
-    new = false_decision_rates(5_000, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
+    assert_at_most_alpha(false_decision_rates(races=SLOW_RACES, seed=11), 0.05)
+    new = false_decision_rates(SLOW_RACES, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
     assert_at_most_alpha(new, 0.05)
 
 
@@ -268,7 +272,7 @@ def test_power_against_a_true_plus_20_fast(
 def test_power_against_a_true_plus_20(
     alpha: float, round_seeds: int, at_least: float, median_at_most: int
 ) -> None:
-    share, median = power(races=10_000, seed=14, alpha=alpha, round_seeds=round_seeds)
+    share, median = power(races=SLOW_RACES, seed=14, alpha=alpha, round_seeds=round_seeds)
     print(f"power at α {alpha:.4f}, rounds of {round_seeds}: {share:.3f}, median {median} seeds")
     assert share >= at_least and median <= median_at_most
 

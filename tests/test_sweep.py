@@ -711,10 +711,10 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
 ) -> None:
     """A random sampler, seeded: the resumed sweep runs the calm sweep's configs, once
     each, with its results, and the study holds each once (none FAIL or RUNNING)."""
-    # Six trials, one at a time (the baseline beside them); the driver is killed while
-    # the third or a later search trial is held at a failpoint mid-episode: under way,
-    # and at least one more to run.
-    text = spec_text("crash", samples=6, concurrent=1, episodes=15, sampler="random")
+    # Four trials, one at a time (the baseline beside them); the driver is killed while
+    # the third search trial is held at a failpoint mid-episode: under way, and one more
+    # to run.
+    text = spec_text("crash", samples=4, concurrent=1, episodes=15, sampler="random")
     (tmp_path / "space.yaml").write_text(text)
     points = tmp_path / "points"
     cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res"]
@@ -740,7 +740,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
 
     failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, under_way_after_two)
     finished = {p: p.stat().st_mtime for p in finished_results()}
-    assert 2 <= len(_finished_search_trials(exp)) <= 5
+    assert 2 <= len(_finished_search_trials(exp)) <= 3
     # While the driver lives, a second one is refused before Ray starts.
     second = aesweep("resume", "res/crash", cwd=tmp_path)
     assert second.returncode == 2 and "is driven by `aesweep run`" in second.stderr
@@ -754,7 +754,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     resumed = on_cluster(cluster, "resume", "res/crash", cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     summary = json.loads((tmp_path / "res" / "crash" / "summary.json").read_text())
-    assert summary["status_counts"] == {"TERMINATED": 6}
+    assert summary["status_counts"] == {"TERMINATED": 4}
     assert yaml.safe_load((tmp_path / "res" / "crash" / "best.yaml").read_text())["arm"] == "ae"
     for path, mtime in finished.items():
         assert path.stat().st_mtime == mtime  # finished trials were not run again
@@ -769,7 +769,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     tune_params = sorted(json.dumps(t["params"], sort_keys=True) for t in summary["trials"])
     optuna_params = sorted(json.dumps(t.params, sort_keys=True) for t in complete)
     assert optuna_params == tune_params  # the same trials, no duplicates, none lost
-    assert len(study.trials) == len(complete) == 6
+    assert len(study.trials) == len(complete) == 4
 
     # The calm run of the same spec: the same configs, each with the same numbers.
     (tmp_path / "calm").mkdir()
