@@ -21,11 +21,14 @@ and only the runs in flight are run again. The sweep module runs the rounds on R
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import importlib.metadata
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -632,6 +635,37 @@ def earlier_races(exp_dir: AnyPath) -> list[dict[str, Any]]:
                 }
             )
     return out
+
+
+@contextlib.contextmanager
+def _races_locked(exp_dir: AnyPath) -> Iterator[None]:
+    """Hold the folder's ``races/`` while a new race reads the races before it and records
+    its own seeds: two races started under one folder at the same instant would
+    otherwise read the same earlier races and draw the same seeds. A local folder is
+    locked (``flock``); an object store has no lock, and there two races must not be
+    started at the same instant (docs/race.md)."""
+    if not isinstance(exp_dir, Path):
+        yield
+        return
+    folder = exp_dir.parent / RACES_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / ".lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        yield
+
+
+def new_plan(
+    exp_dir: AnyPath, make: Callable[[list[dict[str, Any]]], dict[str, Any]]
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """A new race's plan, ``make(earlier races)`` (:func:`earlier_races`), written and
+    its seeds recorded (:func:`record_race`) while no other race under the folder picks
+    its own. Returns the plan and the earlier races."""
+    with _races_locked(exp_dir):
+        earlier = earlier_races(exp_dir)
+        plan = make(earlier)
+        write_json_atomic(exp_dir / CONFIRM_DIR / PLAN_FILE, plan)
+        record_race(exp_dir, plan)
+    return plan, earlier
 
 
 def record_race(exp_dir: AnyPath, plan: dict[str, Any]) -> None:

@@ -434,9 +434,9 @@ def run_confirm(
         summary = summarize(exp_dir)
         chosen = confirm.listed_in_file(candidates_file, spec, summary) if candidates_file else None
         race = confirm.settings(spec, overrides, None if chosen is None else len(chosen))
-        earlier = confirm.earlier_races(exp_dir)
-        plan = confirm.make_plan(spec, summary, race, code, earlier, chosen)
-        write_json_atomic(folder / confirm.PLAN_FILE, plan)
+        plan, earlier = confirm.new_plan(
+            exp_dir, lambda earlier: confirm.make_plan(spec, summary, race, code, earlier, chosen)
+        )
         if earlier:
             sweeps = sorted({e["sweep"] for e in earlier})
             say(
@@ -498,9 +498,9 @@ def run_racing_search(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
     code = code_fingerprint(spec.trial.scenario.backend)
     plan = confirm.load_plan(exp_dir)
     if plan is None:
-        earlier = confirm.earlier_races(exp_dir)
-        plan = confirm.make_search_plan(spec, code, earlier)
-        write_json_atomic(folder / confirm.PLAN_FILE, plan)
+        plan, _ = confirm.new_plan(
+            exp_dir, lambda earlier: confirm.make_search_plan(spec, code, earlier)
+        )
     confirm.check_continue(exp_dir, spec, plan, {}, code)
     confirm.check_search_continue(exp_dir, plan)
     confirm.record_race(exp_dir, plan)

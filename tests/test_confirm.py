@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -626,6 +627,39 @@ def test_a_new_race_in_the_same_folder_takes_fresh_seeds(tmp_path: Path) -> None
     assert not set().union(*agents[:3]) & set().union(*agents[3:])
     # Another folder knows nothing of it: the same spec there gets the first race's seeds.
     assert confirm.earlier_races(tmp_path / "elsewhere" / "listed") == []
+
+
+def test_two_races_started_at_once_under_one_folder_take_different_seeds(
+    tmp_path: Path,
+) -> None:
+    """Each race read the races before it, then recorded its own seeds: a second race
+    started in between read the same earlier races and drew the same seeds. A new race
+    now picks and records its seeds holding the folder's races/ lock."""
+    spec = make_spec(tmp_path, RACE_SPEC)
+    settings = confirm.settings(spec, {})
+    plans: dict[str, dict[str, Any]] = {}
+
+    def make(earlier: list[dict[str, Any]]) -> dict[str, Any]:
+        return confirm.make_plan(spec, {"trials": []}, settings, code_fingerprint(), earlier)
+
+    def second() -> None:
+        plans["second"], _ = confirm.new_plan(tmp_path / "res" / "second", make)
+
+    def first(earlier: list[dict[str, Any]]) -> dict[str, Any]:
+        # The second race starts while the first has read the races but not yet
+        # recorded its own (tried without the lock: both drew the same seeds).
+        thread.start()
+        return make(earlier)
+
+    thread = threading.Thread(target=second)
+    plans["first"], _ = confirm.new_plan(tmp_path / "res" / "first", first)
+    thread.join()
+    seeds = {name: {r["seed"] for r in plan["rounds"]} for name, plan in plans.items()}
+    assert len(seeds["first"]) == len(seeds["second"]) == 3
+    assert not seeds["first"] & seeds["second"]
+    assert (tmp_path / "res" / "first" / "confirm" / "plan.json").exists()
+    records = sorted(p.name for p in (tmp_path / "res" / "races").glob("*.race.json"))
+    assert [name.split("-")[0] for name in records] == ["first", "second"]
 
 
 def test_the_race_takes_only_trials_that_ran_their_whole_budget(tmp_path: Path) -> None:
