@@ -35,6 +35,7 @@ import numpy as np
 
 from aesweep import failpoints, racing
 from aesweep.config import MAX_SEED, ConfigError, TrialConfig
+from aesweep.fingerprint import code_differences, same_code
 from aesweep.jsonio import json_safe, read_json_settled, write_json_atomic
 from aesweep.metrics import METRIC_NAMES, compare_results
 from aesweep.race import (
@@ -893,11 +894,14 @@ def round_baseline_key(
 
 
 def baseline_code(code: dict[str, Any]) -> dict[str, object]:
-    """The part of a code fingerprint a baseline's cache key holds."""
+    """The part of a code fingerprint a baseline's cache key holds (as
+    :func:`aesweep.fingerprint.baseline_fingerprint` makes it; a plan from before the
+    numerics were recorded: the CPU capability's name in their place)."""
+    kernels = "numerics" if "numerics" in code else "cpu_capability"
     return {
         "source_sha256": code["baseline_source_sha256"],
         "libraries": code["libraries"],
-        "cpu_capability": code["cpu_capability"],
+        kernels: code[kernels],
     }
 
 
@@ -913,16 +917,22 @@ def pooled_code_change(
     codes = [plan["code"], *(old["code"] for old in plan.get("code_history", []))]
     if baseline:
         known = code is not None and all(k in code for k in _BASELINE_CODE_KEYS)
-        if known and any(baseline_code(code) == baseline_code(c) for c in codes):  # type: ignore[arg-type]
+        if known and any(same_code(_baseline_part(code), _baseline_part(c)) for c in codes):  # type: ignore[arg-type]
             return None
         change = code_change(plan["code"], code, where)
         return f"{change} in the baseline's own code" if change else None
-    if any(code == c for c in codes[1:]):
+    if code is not None and any(same_code(code, c) for c in codes[1:]):
         return None
     return code_change(plan["code"], code, where)
 
 
 _BASELINE_CODE_KEYS = ("baseline_source_sha256", "libraries", "cpu_capability")
+
+
+def _baseline_part(code: dict[str, Any]) -> dict[str, Any]:
+    """What a baseline's numbers depend on, with both ways of naming the kernels."""
+    keys = ("baseline_source_sha256", "libraries", "cpu_capability", "numerics")
+    return {k: code[k] for k in keys if k in code}
 
 
 def adoption_checks(
@@ -1004,13 +1014,16 @@ def adopt_code(
 
 
 def code_change(plan_code: dict[str, Any], code: dict[str, Any] | None, where: str) -> str | None:
-    """One line when ``code`` is not the code the race runs under, else None."""
-    if code == plan_code:
-        return None
+    """One line when ``code`` is not the code the race runs under, else None (kernels
+    compare by their numerics: :func:`aesweep.fingerprint.same_kernels`)."""
     if code is None:
         return f"{where} records no code fingerprint"
-    diffs = [k for k in sorted(set(plan_code) | set(code)) if plan_code.get(k) != code.get(k)]
-    detail = ", ".join(f"{k} {_short(plan_code.get(k))} -> {_short(code.get(k))}" for k in diffs)
+    diffs = code_differences(plan_code, code)
+    if not diffs:
+        return None
+    detail = ", ".join(
+        d if ":" in d else f"{d} {_short(plan_code.get(d))} -> {_short(code.get(d))}" for d in diffs
+    )
     return f"{where} ran under other code than the race ({detail})"
 
 

@@ -25,7 +25,7 @@ import torch
 from aesweep import failpoints
 from aesweep.config import TrialConfig
 from aesweep.env import make_envs
-from aesweep.fingerprint import cpu_capability
+from aesweep.fingerprint import cpu_capability, numerics, same_kernels
 from aesweep.learner import QLearner
 from aesweep.nets import Layers, StackedAdam, StackedMLP, detached, numpy_views
 from aesweep.registry import env_facts
@@ -208,9 +208,10 @@ def train_dqn(
             "loss_sum": loss_sum.clone(),
             "loss_count": loss_count.tolist(),
             "next_checkpoint": next_checkpoint,
-            # torch's kernels differ between instruction sets: a resume on another one
-            # goes on, but cannot give the uninterrupted run's numbers.
+            # A resume on kernels that compute otherwise goes on, but cannot give the
+            # uninterrupted run's numbers (aesweep.numerics).
             "cpu_capability": cpu_capability(),
+            "numerics": numerics(),
         }
 
     if resume is not None:
@@ -251,7 +252,8 @@ def train_dqn(
                 restart = envs.restart(active, [len(returns[k]) for k in active])
                 current[active] = augment(restart, active)
             next_checkpoint = min(len(r) for r in returns) + (checkpoint_every or 0)
-        exact = rebuilt and resume.get("cpu_capability") == cpu_capability()
+        here = {"cpu_capability": cpu_capability(), "numerics": numerics()}
+        exact = rebuilt and same_kernels(resume, here)
         resumes = [dict(r) for r in resume.get("resumes", [])]
         resumes.append(
             {

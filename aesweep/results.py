@@ -60,8 +60,9 @@ def baseline_key(trial: TrialConfig, code: dict[str, object] | None = None) -> s
 
     ``code`` (default :func:`aesweep.fingerprint.baseline_fingerprint`): the source of
     every module the baseline's result depends on, the torch, numpy, scipy, gymnasium
-    and Box2D versions (and EnvPool's for that backend) and the CPU capability torch's
-    kernels run with, so a changed DQN or instruction set never reuses a stale baseline.
+    and Box2D versions (and EnvPool's for that backend) and the numerics of the host's
+    kernels (:mod:`aesweep.numerics`), so a changed DQN, or kernels that compute
+    otherwise, never reuse a stale baseline, while hosts that compute alike share it.
     """
     data = trial.to_dict()
     key = {

@@ -30,7 +30,7 @@ from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 from ray.tune.search import ConcurrencyLimiter, Searcher
 
 from aesweep import confirm, failpoints
-from aesweep.fingerprint import code_fingerprint, cpu_capability
+from aesweep.fingerprint import code_fingerprint, kernel_digests, same_code
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
     BEST_FILE,
@@ -146,7 +146,7 @@ def _make_tuner_parts(
             checkpoint_every=spec.checkpoint_every,
             baseline_cache=str(cache.folder) if spec.baseline else None,
             baseline_key=key if spec.baseline else None,
-            cpu_capability=cpu_capability(),
+            numerics_kernels=kernel_digests(),
         ),
         {"cpu": spec.resources.cpus_per_trial},
     )
@@ -460,7 +460,7 @@ def run_confirm(
             f"confirm: extended to {plan['settings']['max_seeds']} seeds, within the "
             f"{confirm.plan_ceiling(plan)} its α is spent over"
         )
-    if adopt_code and plan["code"] != code:
+    if adopt_code and not same_code(plan["code"], code):
         plan = _adopt_code(spec, exp_dir, plan, code, say)
     cache = BaselineCache(exp_dir.parent / "baselines")
     rounds = confirm.load_rounds(exp_dir, plan)
@@ -586,7 +586,7 @@ def _adopt_code(
                 f"the check of this install's code stopped ({lost.get(n, 'unfinished')}): "
                 "the race is unchanged"
             )
-        if done[n].get("code") != code:
+        if not same_code(done[n].get("code") or {}, code):
             raise SweepError(f"{check_dir}: {n} ran under other code than this install's")
         differs = confirm.numbers_differ(kept, confirm.small_result(done[n]))
         if differs:

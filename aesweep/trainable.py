@@ -22,8 +22,14 @@ from aesweep import failpoints
 from aesweep.config import TrialConfig
 from aesweep.confirm import FAILED_FILE
 from aesweep.dqn import DivergenceError, Progress
-from aesweep.fingerprint import code_fingerprint, result_key
-from aesweep.fingerprint import cpu_capability as current_capability
+from aesweep.fingerprint import (
+    code_differences,
+    code_fingerprint,
+    cpu_capability,
+    kernel_digests,
+    result_key,
+    same_code,
+)
 from aesweep.jsonio import json_safe
 from aesweep.metrics import (
     ArmSeeds,
@@ -122,7 +128,7 @@ def train_trial(
     checkpoint_every: int | None = None,
     baseline_cache: str | None = None,
     baseline_key: str | None = None,
-    cpu_capability: str | None = None,
+    numerics_kernels: dict[str, str] | None = None,
 ) -> None:
     """Run the trial ``base_trial`` with ``params`` (dotted paths) applied; report to Tune.
 
@@ -135,13 +141,16 @@ def train_trial(
     cache = BaselineCache.at(baseline_cache) if baseline_cache and baseline_key else None
     if params.get(BASELINE_PARAM):
         config = TrialConfig.from_dict({**base_trial, "arm": "baseline"})
-        # The key holds the driver's CPU capability: a result from another one must not
-        # go into the cache under it (torch's kernels differ between them).
-        if cpu_capability is not None and (here := current_capability()) != cpu_capability:
+        # The key holds the driver's numerics: a result from kernels that compute
+        # otherwise must not go into the cache under it.
+        here = kernel_digests()
+        if numerics_kernels is not None and here != numerics_kernels:
+            differ = [n for n in sorted(here) if here[n] != numerics_kernels.get(n)]
             raise RuntimeError(
-                f"this worker ({os.uname().nodename}) runs torch with CPU capability {here}, "
-                f"the driver with {cpu_capability}: the baseline's cache key is the "
-                "driver's; set ATEN_CPU_CAPABILITY alike on every node"
+                f"this worker ({os.uname().nodename}, CPU capability {cpu_capability()}) "
+                f"computes the kernels {', '.join(differ)} otherwise than the driver: the "
+                "baseline's cache key is the driver's; run the sweep on nodes whose kernels "
+                "compute alike (ATEN_CPU_CAPABILITY alike on every node may make them so)"
             )
         result = run_reported(
             config, report_every, None, threads, checkpoint_every, scheduled=False
@@ -173,11 +182,11 @@ def confirm_trial(
     its final checkpoint), not as an error: it would only diverge again, and the race
     decides it "failed" and goes on."""
     config = TrialConfig.from_dict(runs[params["run"]])
-    # A worker with other code or another CPU capability than the race's would compute
-    # numbers the race cannot pool: refuse before computing anything.
+    # A worker with other code, or kernels that compute otherwise than the race's, would
+    # compute numbers the race cannot pool: refuse before computing anything.
     here = code_fingerprint(config.scenario.backend)
-    if code is not None and here != code:
-        diffs = ", ".join(k for k in sorted(code) if code.get(k) != here.get(k))
+    if code is not None and not same_code(here, code):
+        diffs = ", ".join(code_differences(code, here))
         raise RuntimeError(
             f"this worker ({os.uname().nodename}) differs from the race's code in {diffs} "
             f"(CPU capability here {here.get('cpu_capability')}, the race's "

@@ -61,11 +61,14 @@ metrics: {{window: 5, eval_episodes: 2}}
 space:
   ae.latent_dim: {{type: int, low: 2, high: 8}}
   ae.contractive_lambda: {{type: float, low: 1.0e-6, high: 1.0e-2, log: true}}
-search: {{sampler: random, num_samples: {trials}, max_concurrent: 3, seed: 11}}
+search: {{sampler: random, num_samples: {trials}, max_concurrent: 3, seed: 11{race}}}
 report_every: 5
 checkpoint_every: 10
 max_failures: 100
 """
+# --racing-search: the configs raced as proposed (search.race), in rounds of 2 fresh
+# seeds up to 6, at most 2 configs a round; α loose enough that a clear case can stop.
+RACE = ", race: {{round_seeds: 2, max_seeds: 6, alpha: 0.45, delta: 20, metric: auc}}"
 KINDS = ("worker", "raylet", "driver", "head")
 HELD_AT = ("mid-episode", "after-checkpoint")  # where --at-points holds a worker to kill
 SKIP_HOLDS = 60  # --at-points: up to this many holds let go before each kill
@@ -139,7 +142,11 @@ def trial_results(exp: AnyPath) -> dict[str, dict[str, Any]]:
 def running_trial_pids(exp: AnyPath) -> list[int]:
     """Worker processes of trials under way, from their phase.json (alive ones only)."""
     pids = []
-    for phase_file in exp.glob("scenario-*/train_trial_*/phase.json"):
+    phase_files = [
+        *exp.glob("scenario-*/train_trial_*/phase.json"),
+        *exp.glob("confirm/round-*/*/phase.json"),  # a racing search's rounds
+    ]
+    for phase_file in phase_files:
         with contextlib.suppress(OSError, ValueError, KeyError):
             phase = json.loads(phase_file.read_text())
             pid = int(phase["pid"])
@@ -160,7 +167,29 @@ def raylet_of(cluster: LocalCluster, pid: int) -> int | None:
     return None
 
 
-def run_calm(workdir: Path, url: str, env: dict[str, str]) -> tuple[float, dict[str, Any]]:
+def racing_results(exp: AnyPath) -> dict[str, Any]:
+    """A racing search's outcome: each config's proposal and decision, and every round's
+    per-seed numbers, run by run (a calm run's and a chaos run's must be equal)."""
+    state = json.loads((exp / "confirm.json").read_text())
+    decisions = {
+        r["trial_id"]: [r["params"], r["verdict"], r["deltas"], r["decision"], r["rounds"]]
+        for r in state["candidates"]
+    }
+    rounds = {}
+    for path in sorted(exp.glob("confirm/rounds/round-*.json"), key=str):
+        if not path.name.endswith(".runs.json"):  # (which runs a round holds)
+            record = json.loads(path.read_text())
+            rounds[path.name] = {n: run["per_seed"] for n, run in record["runs"].items()}
+    return {"finished": state["finished"], "decisions": decisions, "rounds": rounds}
+
+
+def outcome(exp: AnyPath, racing_search: bool) -> dict[str, Any]:
+    return racing_results(exp) if racing_search else trial_results(exp)
+
+
+def run_calm(
+    workdir: Path, url: str, env: dict[str, str], racing_search: bool = False
+) -> tuple[float, dict[str, Any]]:
     chaos = Chaos(workdir, url, env)
     chaos.start_cluster()
     start = time.time()
@@ -169,7 +198,7 @@ def run_calm(workdir: Path, url: str, env: dict[str, str]) -> tuple[float, dict[
         assert chaos.driver is not None
         if chaos.driver.wait(timeout=3600) != 0:
             raise SystemExit(f"the calm run failed: see {workdir}/driver-0.log")
-        return time.time() - start, trial_results(exp_dir(url))
+        return time.time() - start, outcome(exp_dir(url), racing_search)
     finally:
         chaos.stop()
 
@@ -297,6 +326,53 @@ def run_chaos(
         print(f"chaos: {at:7.1f} s  {kind}", flush=True)
 
 
+def check_racing_search(
+    chaos: Chaos, calm: dict[str, Any], url: str, episodes: int
+) -> dict[str, Any]:
+    """What must hold after a racing search's chaos run: the calm run's proposals, seeds,
+    per-seed numbers and decisions; each stopped config once in the Optuna journal."""
+    import optuna
+
+    failures: list[str] = []
+    exp = exp_dir(url)
+    found = racing_results(exp)
+    if not found["finished"]:
+        failures.append("the racing search did not finish")
+    if found["decisions"] != calm["decisions"]:
+        failures.append("the configs or their decisions differ from the calm run's")
+    if found["rounds"] != calm["rounds"]:
+        differ = sorted(set(found["rounds"]) ^ set(calm["rounds"])) or [
+            r for r in found["rounds"] if found["rounds"][r] != calm["rounds"].get(r)
+        ]
+        failures.append(f"rounds differ from the calm run's: {differ}")
+    for name, runs in found["rounds"].items():
+        for run, per_seed in runs.items():
+            if any(len(r) != episodes for r in per_seed["returns"]):
+                failures.append(f"{name} {run}: an episode log is not whole")
+    with tempfile.TemporaryDirectory() as tmp:
+        local = Path(tmp) / "optuna.journal"
+        local.write_bytes((exp / "optuna.journal").read_bytes())
+        backend = optuna.storages.journal.JournalFileBackend(str(local))
+        study = optuna.load_study(
+            study_name="chaos.scenario-0", storage=optuna.storages.JournalStorage(backend)
+        )
+        told = sorted(t.user_attrs.get("aesweep_config", "") for t in study.trials)
+    if told != sorted(found["decisions"]):
+        failures.append(f"Optuna's journal holds {told}, not each config once")
+    chaos.stop()
+    left = [pid for cluster in chaos.clusters for pid in cluster.processes()]
+    if left:
+        failures.append(f"{len(left)} Ray processes left: {left[:10]}")
+    return {
+        "configs": len(found["decisions"]),
+        "rounds": len(found["rounds"]),
+        "verdicts": dict(Counter(d[1] for d in found["decisions"].values())),
+        "decisions_equal": found["decisions"] == calm["decisions"],
+        "results_equal": found["rounds"] == calm["rounds"],
+        "failures": failures,
+    }
+
+
 def check(
     chaos: Chaos, calm: dict[str, Any], url: str, trials: int, episodes: int
 ) -> dict[str, Any]:
@@ -378,6 +454,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="kill while a worker is held at a failpoint, not every --every seconds",
     )
+    parser.add_argument(
+        "--racing-search",
+        action="store_true",
+        help="a racing search (search.race) instead of a Tune search",
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     every = (args.every[0], args.every[1])
@@ -390,6 +471,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seed,
         args.max_kills,
         args.at_points,
+        args.racing_search,
     )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "chaos.json").write_text(json.dumps(result, indent=2) + "\n")
@@ -406,11 +488,13 @@ def chaos_run(
     seed: int,
     max_kills: int | None = None,
     at_points: bool = False,
+    racing_search: bool = False,
 ) -> dict[str, Any]:
     """One calm run and one chaos run of the same sweep; the findings as data.
 
     ``max_kills``: the monkey stops after that many (None: it goes on to the end).
-    ``at_points``: see :func:`run_chaos`."""
+    ``at_points``: see :func:`run_chaos`. ``racing_search``: the sweep is a racing
+    search (``trials`` configs at most)."""
     from tests.test_store import BUCKET, S3Server
 
     with tempfile.TemporaryDirectory(prefix="aesweep-chaos-") as tmp:
@@ -431,9 +515,11 @@ def chaos_run(
             for run in urls:
                 (root / run).mkdir()
                 (root / run / "space.yaml").write_text(
-                    SPEC.format(trials=trials, episodes=episodes)
+                    SPEC.format(
+                        trials=trials, episodes=episodes, race=RACE if racing_search else ""
+                    )
                 )
-            calm_s, calm = run_calm(root / "calm", urls["calm"], env)
+            calm_s, calm = run_calm(root / "calm", urls["calm"], env, racing_search)
             print(f"chaos: the calm run took {calm_s:.0f} s", flush=True)
             chaos, chaos_s = run_chaos(
                 root / "chaos",
@@ -446,7 +532,11 @@ def chaos_run(
                 max_kills,
                 at_points,
             )
-            findings = check(chaos, calm, urls["chaos"], trials, episodes)
+            findings = (
+                check_racing_search(chaos, calm, urls["chaos"], episodes)
+                if racing_search
+                else check(chaos, calm, urls["chaos"], trials, episodes)
+            )
             logs = sorted((root / "chaos").glob("driver-*.log"))
             retried = [
                 line
@@ -478,6 +568,7 @@ def chaos_run(
             "min_each": min_each,
             "max_kills": max_kills,
             "at_points": at_points,
+            "racing_search": racing_search,
             "seed": seed,
         },
     }

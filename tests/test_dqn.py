@@ -152,14 +152,26 @@ def test_resume_is_exact_from_every_checkpoint_and_twice(scenario, tmp_path) -> 
     assert [r["exact"] for r in twice.resumes] == [True, True]
 
 
-def test_a_resume_on_another_cpu_capability_is_not_called_exact(tmp_path) -> None:  # type: ignore[no-untyped-def]
-    """torch's kernels differ between instruction sets: the episodes go on, unexact."""
+def test_a_resume_on_kernels_that_compute_otherwise_is_not_called_exact(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A checkpoint made by kernels of other numerics: the episodes go on, unexact. One
+    made under another capability's name but the same numerics: exact. One from before
+    the numerics were recorded: by the capability's name."""
     config = corridor_config(**{"budget.episodes": 20, "seeds": 2})
     states: list[dict] = []
-    train_dqn(config, checkpoint_every=10, on_checkpoint=lambda s, p: states.append(s))
-    state = _through_a_file({**states[0], "cpu_capability": "ANOTHER"}, tmp_path)
-    (record,) = train_dqn(config, resume=state).resumes
-    assert record["exact"] is False and record["dropped_steps"] == [0, 0]
+    full = train_dqn(config, checkpoint_every=10, on_checkpoint=lambda s, p: states.append(s))
+    made = states[0]
+    old = {k: v for k, v in made.items() if k != "numerics"}
+    for state, exact in [
+        (made, True),
+        ({**made, "numerics": "0" * 16}, False),
+        ({**made, "cpu_capability": "ANOTHER"}, True),
+        (old, True),
+        ({**old, "cpu_capability": "ANOTHER"}, False),
+    ]:
+        resumed = train_dqn(config, resume=_through_a_file(state, tmp_path))
+        (record,) = resumed.resumes
+        assert record["exact"] is exact and record["dropped_steps"] == [0, 0]
+        assert resumed.returns == full.returns  # (this host computes alike: the same)
 
 
 def test_resume_without_rebuildable_envs_drops_the_unfinished_episodes(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -1,4 +1,4 @@
-"""The baseline cache key changes with the code, libraries and CPU capability a baseline
+"""The baseline cache key changes with the code, libraries and kernel numerics a baseline
 depends on."""
 
 from __future__ import annotations
@@ -20,8 +20,12 @@ from aesweep.fingerprint import (
     PACKAGE_DIR,
     TRIAL_MODULES,
     baseline_fingerprint,
+    code_differences,
     code_fingerprint,
+    cpu_capability,
     library_versions,
+    numerics,
+    same_code,
     source_fingerprint,
 )
 from aesweep.results import baseline_key
@@ -107,7 +111,7 @@ import json
 import torch
 
 from aesweep.config import TrialConfig
-from aesweep.fingerprint import baseline_fingerprint, result_key
+from aesweep.fingerprint import baseline_fingerprint, kernel_digests, result_key
 from aesweep.pipeline import run_arm
 from aesweep.results import baseline_key
 
@@ -124,9 +128,9 @@ print(
     json.dumps(
         {
             "torch": torch.backends.cpu.get_cpu_capability(),
-            "fingerprint": baseline_fingerprint()["cpu_capability"],
-            "recorded": result["code"]["cpu_capability"],
-            "code": sorted(result["code"]),
+            "numerics": baseline_fingerprint()["numerics"],
+            "kernels": kernel_digests(),
+            "recorded": result["code"],
             "baseline_key": baseline_key(config),
             "result_key": result_key(config.to_dict()),
         }
@@ -151,23 +155,74 @@ def _probe(capability: str | None) -> dict[str, Any]:
     return dict(json.loads(proc.stdout.splitlines()[-1]))
 
 
-def test_the_cpu_capability_is_in_the_keys_and_the_result() -> None:
-    """torch's kernels differ between instruction sets (other weights under ``default``
-    than ``avx2``, same code and versions): a cache key must tell them apart."""
-    native, default = _probe(None), _probe("default")
-    assert default["torch"] == "DEFAULT"
-    for probe in (native, default):  # each records what it ran with
-        assert probe["recorded"] == probe["fingerprint"] == probe["torch"]
-        assert probe["code"] == [
-            "baseline_source_sha256",
-            "cpu_capability",
-            "libraries",
-            "source_sha256",
-        ]
-    if native["torch"].upper() == "DEFAULT":
-        pytest.skip("this machine's native CPU capability is itself DEFAULT")
+def test_the_keys_follow_what_the_kernels_compute_not_their_name() -> None:
+    """torch's kernels under ``default`` compute other numbers than under ``avx2`` (same
+    code and versions): the keys tell them apart by the numerics battery, which also
+    names the kernels that differ. Under ``avx2`` and natively (this host's own
+    capability) the keys agree exactly when the numerics do, whatever the names."""
+    native, avx2, default = _probe(None), _probe("avx2"), _probe("default")
+    assert (avx2["torch"], default["torch"]) == ("AVX2", "DEFAULT")
+    for probe in (native, avx2, default):  # each records what it ran with
+        code = probe["recorded"]
+        assert code["cpu_capability"] == probe["torch"]
+        assert (
+            code["numerics"] == probe["numerics"] and code["numerics_kernels"] == probe["kernels"]
+        )
+    differ = [k for k in native["kernels"] if native["kernels"][k] != default["kernels"][k]]
+    # torch's kernels compute otherwise; the act step is NumPy's, which ATEN does not touch.
+    assert "learn" in differ and "contractive" in differ and "act" not in differ
     assert native["baseline_key"] != default["baseline_key"]
     assert native["result_key"] != default["result_key"]
+    same = native["numerics"] == avx2["numerics"]
+    assert (native["baseline_key"] == avx2["baseline_key"]) == same
+    assert (native["result_key"] == avx2["result_key"]) == same
+    print(f"native {native['torch']} and avx2 compute {'alike' if same else 'otherwise'}")
+
+
+def test_numpys_blas_kernels_count_though_no_capability_names_them() -> None:
+    """The act step's matmuls are NumPy's OpenBLAS, which picks its kernels by the CPU it
+    finds (here forced with OPENBLAS_CORETYPE): torch's capability name stays the same,
+    the act step's numbers and so the numerics do not."""
+    probe = (
+        "import json, torch; from aesweep.fingerprint import kernel_digests; "
+        "print(json.dumps([str(torch.backends.cpu.get_cpu_capability()), kernel_digests()]))"
+    )
+    found = {}
+    for core in ("Haswell", "Prescott"):
+        env = {**os.environ, "OPENBLAS_CORETYPE": core}
+        out = subprocess.run(
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True
+        )
+        found[core] = json.loads(out.stdout.splitlines()[-1])
+    (haswell_name, haswell), (prescott_name, prescott) = found["Haswell"], found["Prescott"]
+    assert haswell_name == prescott_name
+    assert [k for k in haswell if haswell[k] != prescott[k]] == ["act"]
+
+
+def test_codes_compare_by_their_numerics_and_old_ones_by_the_capability_name() -> None:
+    code = code_fingerprint()
+    renamed = {**code, "cpu_capability": "AVX512"}  # another name, the same numbers
+    assert same_code(code, renamed) and code_differences(code, renamed) == []
+    other = {
+        **code,
+        "numerics": "0" * 16,
+        "numerics_kernels": {**code["numerics_kernels"], "adam": "x"},
+    }  # type: ignore[dict-item]
+    assert code_differences(code, other) == ["numerics_kernels: adam"]
+    # A result from before the numerics: pooled with its own capability only.
+    old = {k: v for k, v in code.items() if k not in ("numerics", "numerics_kernels")}
+    assert same_code(old, code)
+    assert code_differences({**old, "cpu_capability": "DEFAULT"}, code) == ["cpu_capability"]
+    assert "cpu_capability" not in baseline_fingerprint()  # hosts that compute alike share
+
+
+def test_the_numerics_battery_is_the_same_in_every_process() -> None:
+    probe = "from aesweep.fingerprint import numerics; print(numerics())"
+    runs = [
+        subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+        for _ in range(2)
+    ]
+    assert runs[0].stdout == runs[1].stdout == numerics() + "\n"
 
 
 def test_the_code_a_result_was_computed_with() -> None:
@@ -175,5 +230,6 @@ def test_the_code_a_result_was_computed_with() -> None:
     assert code["source_sha256"] == source_fingerprint(TRIAL_MODULES)
     assert code["baseline_source_sha256"] == source_fingerprint(BASELINE_MODULES)
     assert code["libraries"] == library_versions()
-    assert code["cpu_capability"] == baseline_fingerprint()["cpu_capability"]
+    assert code["cpu_capability"] == cpu_capability()
+    assert code["numerics"] == baseline_fingerprint()["numerics"] == numerics()
     assert "envpool" in code_fingerprint("envpool")["libraries"]  # type: ignore[operator]

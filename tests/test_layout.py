@@ -9,8 +9,11 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "aesweep"
 # The CLI defers its heavy imports (torch, Ray) to the command that needs them; the
-# package's __init__ resolves its public names on first use. Nowhere else.
-DEFERRING = {"cli", "__init__"}
+# package's __init__ resolves its public names on first use; the fingerprint runs the
+# numerics battery (torch, the nets) only when a fingerprint is made, so that `status`
+# and a refused spec answer without them. Nowhere else. Their deferred imports count
+# in the graph all the same: a deferred import must not close a circle either.
+DEFERRING = {"cli", "__init__", "fingerprint"}
 
 
 def aesweep_imports(tree: ast.AST) -> set[str]:
@@ -39,10 +42,9 @@ def test_imports_form_no_circle_and_none_is_hidden_in_a_function() -> None:
         for node in top:
             graph[name] |= aesweep_imports(ast.Module(body=[node], type_ignores=[]))
         graph[name].discard(name)
-        if name in DEFERRING:
-            continue
         nested = aesweep_imports(tree) - graph[name] - {name}
-        assert not nested, f"{name} imports {sorted(nested)} inside a function"
+        assert name in DEFERRING or not nested, f"{name} imports {sorted(nested)} in a function"
+        graph[name] |= nested
     order = list(graphlib.TopologicalSorter(graph).static_order())  # raises on a circle
     # The facts are the lowest layer: the registry imports no aesweep module.
     assert graph["registry"] == set() and order.index("registry") < order.index("config")

@@ -1075,6 +1075,54 @@ def test_a_diverging_candidate_is_decided_failed_and_the_race_goes_on(
     assert "failed: DivergenceError" in status.stdout
 
 
+@pytest.mark.slow
+def test_a_listed_race_against_the_sweeps_baseline_is_extended_within_its_ceiling(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """`confirm --candidates`: a trial id of the sweep and a config of one's own, raced
+    against the sweep's baseline; undecided at max_seeds, `--max-seeds` up to the
+    ceiling its α was spent over goes on, past it is refused before Ray starts."""
+    (tmp_path / "space.yaml").write_text(spec_text("aimed", samples=2, episodes=6))
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exp = tmp_path / "res" / "aimed"
+    searched = json.loads((exp / "summary.json").read_text())["trials"][0]["trial_id"]
+    (tmp_path / "list.yaml").write_text(
+        f"candidates:\n  - {searched}\n  - {{name: mine, ae.latent_dim: 4}}\n"
+    )
+    flags = ["--round-seeds", "2", "--max-seeds", "6", "--ceiling-seeds", "8"]
+    race = on_cluster(
+        cluster, "confirm", str(exp), "--candidates", "list.yaml", *flags, "--alpha", "0.45",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert race.returncode == 0, race.stdout[-3000:] + race.stderr[-3000:]
+    state = json.loads((exp / "confirm.json").read_text())
+    rows = {r["trial_id"]: r for r in state["candidates"]}
+    assert sorted(rows) == sorted([searched, "mine"])
+    assert rows["mine"]["source"] == "file"
+    assert rows["mine"]["trial_config"]["ae"]["latent_dim"] == 4
+    assert state["rounds_done"] == 3 and all(r["seeds"] == 6 for r in rows.values())
+    assert [r["verdict"] for r in rows.values()] == ["undecided", "undecided"]
+    assert len(list((tmp_path / "res" / "races").glob("aimed-*.race.json"))) == 1
+    header = (exp / "best.yaml").read_text()
+    assert header.startswith("# the baseline") and "mine" in header and searched in header
+    # Past the ceiling: refused in one line, before Ray (no --address: none would start).
+    past = aesweep("confirm", str(exp), "--max-seeds", "10", cwd=tmp_path)
+    assert past.returncode == 2 and len(past.stderr.strip().splitlines()) == 1, past.stderr
+    assert "cannot go past 8" in past.stderr
+    kept = {p: p.stat().st_mtime for p in (exp / "confirm" / "rounds").glob("round-*.json")}
+    more = on_cluster(cluster, "confirm", str(exp), "--max-seeds", "8", cwd=tmp_path)
+    assert more.returncode == 0, more.stdout[-3000:] + more.stderr[-3000:]
+    assert "extended to 8 seeds, within the 8 its α is spent over" in more.stdout
+    extended = json.loads((exp / "confirm.json").read_text())
+    assert extended["rounds_done"] == 4
+    plan = json.loads((exp / "confirm" / "plan.json").read_text())
+    assert plan["extensions"] == [{"from": 6, "to": 8}]
+    # The first three rounds are kept as they were; the fourth ran both candidates.
+    assert all(path.stat().st_mtime == mtime for path, mtime in kept.items())
+    assert [r["seeds"] for r in extended["candidates"]] == [8, 8]
+
+
 def race_runs(exp: Path) -> dict[str, list[Any]]:
     """Per run, every round's per-seed returns, from the race's round files."""
     out: dict[str, list[Any]] = {}
