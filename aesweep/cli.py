@@ -10,6 +10,7 @@ import argparse
 import os
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, NoReturn
@@ -46,22 +47,30 @@ def local_path(value: str, what: str) -> AnyPath:
         raise UsageError(str(error)) from None
 
 
-def check_writable_dir(path: AnyPath, flag: str) -> None:
-    """Refuse early if ``path`` could not be created or written."""
+def check_writable_dir(path: AnyPath, flag: str, given: AnyPath | None = None) -> None:
+    """Refuse early if ``path`` could not be created or written; the line names
+    ``given`` (what the user gave, when ``path`` is its folder) or ``path``."""
+    shown = path if given is None else given
     from aesweep.store import StorePath, check_store
 
     if isinstance(path, StorePath):
         problem = check_store(path)
         if problem:
-            raise UsageError(f"{flag} {path}: {problem}")
+            raise UsageError(f"{flag} {shown}: {problem}")
         return
     probe = path
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
-        raise UsageError(f"{flag} {path}: {probe} is not a directory")
+        raise UsageError(f"{flag} {shown}: {probe} is not a directory")
     if not os.access(probe, os.W_OK | os.X_OK):
-        raise UsageError(f"{flag} {path}: {probe} is not writable")
+        raise UsageError(f"{flag} {shown}: {probe} is not writable")
+    # Permissions do not tell all (root may write anywhere, but not in /proc; a read-only
+    # mount): make and remove a folder there, as the run would.
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=probe, prefix=".aesweep-probe-"))
+    except OSError as err:
+        raise UsageError(f"{flag} {shown}: cannot write in {probe} ({err.strerror})") from None
 
 
 # ---------------------------------------------------------------------------
@@ -666,6 +675,11 @@ def cmd_export(args: argparse.Namespace) -> int:
     import yaml
 
     exp_dir = _experiment_dir(args.experiment)
+    out = local_path(args.out, "--out") if args.out else None
+    if out is not None:  # before anything is read or said
+        if out.is_dir():
+            raise UsageError(f"--out {out}: is a folder; give a file name")
+        check_writable_dir(out.parent, "--out", given=out)
     from aesweep import results
 
     spec = results.load_experiment_spec(exp_dir)
@@ -720,13 +734,9 @@ def cmd_export(args: argparse.Namespace) -> int:
         )
     else:
         text = yaml.safe_dump_all(configs, sort_keys=False)
-    if args.out:
+    if out is not None:
         from aesweep.jsonio import write_text_atomic
 
-        out = local_path(args.out, "--out")
-        if out.is_dir():
-            raise UsageError(f"--out {out}: is a folder; give a file name")
-        check_writable_dir(out.parent, "--out")
         write_text_atomic(out, text)
         print(f"wrote {len(configs)} config(s) to {args.out}")
     else:

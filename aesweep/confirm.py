@@ -660,8 +660,13 @@ def new_plan(
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """A new race's plan, ``make(earlier races)`` (:func:`earlier_races`), written and
     its seeds recorded (:func:`record_race`) while no other race under the folder picks
-    its own. Returns the plan and the earlier races."""
+    its own. Returns the plan and the earlier races. A plan another driver wrote in the
+    meantime (two started on one sweep at once) is returned as it is, with no earlier
+    races: a plan, once written, is never replaced."""
     with _races_locked(exp_dir):
+        existing = load_plan(exp_dir)
+        if existing is not None:
+            return existing, []
         earlier = earlier_races(exp_dir)
         plan = make(earlier)
         write_json_atomic(exp_dir / CONFIRM_DIR / PLAN_FILE, plan)
@@ -841,6 +846,17 @@ def check_continue(
             "--adopt-code, which first runs a kept run again and goes on only if this code "
             f"gives its numbers, or move {folder} away to race anew"
         )
+
+
+def with_numerics(plan: dict[str, Any], code: dict[str, Any]) -> dict[str, Any] | None:
+    """A plan from before the kernels' numerics were recorded, continued (so under the
+    same code and CPU capability, :func:`check_continue`), with this host's numerics
+    from now on: its later runs must compute as this host does, not only share its
+    capability's name. None for a plan that records them."""
+    if "numerics" in plan["code"] or "numerics" not in code:
+        return None
+    upgraded = {k: code[k] for k in ("numerics", "numerics_kernels") if k in code}
+    return {**plan, "code": {**plan["code"], **upgraded}}
 
 
 def extended_plan(plan: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any] | None:

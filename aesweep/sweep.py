@@ -132,6 +132,7 @@ def _make_tuner_parts(
     baseline: dict[str, Any] | None,
     cache: BaselineCache,
     key: str,
+    numerics_kernels: dict[str, str],
 ) -> tuple[Any, tune.TuneConfig, tune.RunConfig]:
     sigma = spec.scenarios[index]
     base = spec.scenario_trial(sigma)
@@ -146,7 +147,7 @@ def _make_tuner_parts(
             checkpoint_every=spec.checkpoint_every,
             baseline_cache=str(cache.folder) if spec.baseline else None,
             baseline_key=key if spec.baseline else None,
-            numerics_kernels=kernel_digests(),
+            numerics_kernels=numerics_kernels,
         ),
         {"cpu": spec.resources.cpus_per_trial},
     )
@@ -265,10 +266,14 @@ def _run_scenario(
     # The key recorded when the sweep started: a resume pairs with the same baseline.
     recorded = baseline_meta(exp_dir, index)
     key = recorded.get("key") or baseline_key(base)
+    # What the kernels computed when the key was made: a resume elsewhere must compute
+    # alike, or its baseline would go into the cache under a key that is not its own.
+    numerics_kernels = recorded.get("numerics_kernels") or kernel_digests()
     baseline = cache.get(key) if spec.baseline else None
     if spec.baseline and not recorded:
         write_json_atomic(
-            baseline_meta_file(exp_dir, index), {"key": key, "cache_hit": baseline is not None}
+            baseline_meta_file(exp_dir, index),
+            {"key": key, "cache_hit": baseline is not None, "numerics_kernels": numerics_kernels},
         )
     say(
         f"scenario {index}: obs_noise_std={sigma:g}, {spec.num_samples} trials"
@@ -285,7 +290,7 @@ def _run_scenario(
     # Tune's check that every result holds the searcher's metric would stop the sweep.
     os.environ.setdefault("TUNE_DISABLE_STRICT_METRIC_CHECKING", "1")
     trainable, tune_config, run_config = _make_tuner_parts(
-        spec, index, exp_dir, baseline, cache, key
+        spec, index, exp_dir, baseline, cache, key, numerics_kernels
     )
     fit(
         scenario_dir,
@@ -444,6 +449,7 @@ def run_confirm(
                 "their seeds are skipped, so this race's data are fresh"
             )
     confirm.check_continue(exp_dir, spec, plan, overrides, code, adopting=adopt_code)
+    plan = _with_numerics(exp_dir, plan, code, say)
     confirm.record_race(exp_dir, plan)  # (a continue writes it again if a crash lost it)
     if "rule_sha256" not in plan:  # a plan from before rules were recorded: from now on
         plan = {**plan, "rule_sha256": confirm.plan_rule(plan)}
@@ -482,6 +488,22 @@ def run_confirm(
     return write_outputs(exp_dir)
 
 
+def _with_numerics(
+    exp_dir: AnyPath, plan: dict[str, Any], code: dict[str, Any], say: Printer
+) -> dict[str, Any]:
+    """The plan, with this host's kernel numerics if it recorded none (written, said)."""
+    upgraded = confirm.with_numerics(plan, code)
+    if upgraded is None:
+        return plan
+    write_json_atomic(exp_dir / confirm.CONFIRM_DIR / confirm.PLAN_FILE, upgraded)
+    say(
+        f"confirm: the plan recorded its CPU capability ({plan['code'].get('cpu_capability')}) "
+        f"but not what its kernels compute; it records this host's numerics now "
+        f"({code['numerics']}), and later runs must compute alike"
+    )
+    return upgraded
+
+
 def run_racing_search(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
     """Run (or continue) a racing search (``search.race``, :mod:`aesweep.racing`).
 
@@ -503,6 +525,7 @@ def run_racing_search(exp_dir: AnyPath, say: Printer) -> dict[str, Any]:
         )
     confirm.check_continue(exp_dir, spec, plan, {}, code)
     confirm.check_search_continue(exp_dir, plan)
+    plan = _with_numerics(exp_dir, plan, code, say)
     confirm.record_race(exp_dir, plan)
     cache = BaselineCache(exp_dir.parent / "baselines")
     rounds = confirm.load_rounds(exp_dir, plan)

@@ -16,6 +16,8 @@ case "${1:-}" in
   start)
     workers=${2:-1}
     cpus=${3:-1}
+    # Token auth: a fresh HOME has no token yet, and `ray start` will not make one.
+    "$RAY" get-auth-token --generate >/dev/null 2>&1 || true
     "$RAY" start --head --port="$PORT" --num-cpus="$cpus" --temp-dir="$TEMP" \
       --include-dashboard=true --dashboard-host=127.0.0.1 --dashboard-port="$DASHBOARD_PORT" \
       --disable-usage-stats >/dev/null
@@ -27,8 +29,48 @@ case "${1:-}" in
     echo "token: $("$RAY" get-auth-token 2>/dev/null || cat ~/.ray/auth_token)"
     ;;
   stop)
-    "$RAY" stop --force >/dev/null
-    echo "stopped"
+    # Only this cluster: the processes naming its temp dir or its head's port, and their
+    # children (`ray stop` would stop every Ray on the machine, another user's too).
+    "$(dirname "$RAY")/python" - "$TEMP" "$PORT" <<'PY'
+import os, signal, sys, time
+from pathlib import Path
+
+temp, port = sys.argv[1].encode(), sys.argv[2]
+markers = (temp, f":{port} ".encode(), f"--port={port} ".encode())
+
+
+def cluster() -> set[int]:
+    parents, roots = {}, set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ") + b" "
+        except OSError:
+            continue
+        pid = int(entry.name)
+        parents[pid] = int(stat.rsplit(")", 1)[1].split()[1])
+        if any(m in cmdline for m in markers):
+            roots.add(pid)
+    found = set(roots)
+    while children := {p for p, pp in parents.items() if pp in found} - found:
+        found |= children  # Ray's agents rename themselves: only their parents show it
+    return found
+
+
+stopped = len(cluster())
+for sig in (signal.SIGTERM, signal.SIGKILL):
+    for pid in cluster():
+        try:
+            os.kill(pid, sig)
+        except OSError:
+            pass
+    deadline = time.time() + 5
+    while cluster() and time.time() < deadline:
+        time.sleep(0.2)
+print(f"stopped {stopped} process(es) of the cluster in {sys.argv[1]}")
+PY
     ;;
   *)
     echo "usage: $0 start [WORKERS] [CPUS_PER_NODE] | stop" >&2

@@ -382,6 +382,41 @@ def test_sweep_folder_that_does_not_exist(
     assert not missing.exists() and not (tmp_path / "plain" / "report").exists()
 
 
+@pytest.mark.parametrize("where", ["/proc/aesweep", "/sys/aesweep/out", "read-only"])
+def test_an_output_path_that_cannot_be_written_is_refused_by_the_name_given(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str
+) -> None:
+    """Found by a new user: `run --storage-path /proc/aesweep` started Ray and failed 30 s
+    later, exit 1; `export --out /proc/best.yaml` named an internal temporary file. Root
+    passes every permission check, so only trying to write tells."""
+    if where == "read-only":
+        folder = tmp_path / "read-only"
+        folder.mkdir()
+        folder.chmod(0o555)
+        where = str(folder / "out")
+    smoke = str(REPO / "search_spaces" / "smoke.yaml")
+    trial = str(REPO / "configs" / "tiny.yaml")
+    race = str(REPO / "docs" / "results" / "study" / "race")
+    commands = [
+        ["run", smoke, "--storage-path", where],
+        ["trial", trial, "--out", where],
+        ["export", race, "--out", f"{where}/best.yaml"],
+        ["report", race, "--out", where],
+    ]
+    try:  # whether this process can write there at all (root can, in a 0555 folder)
+        (Path(where).parent / ".probe").mkdir()
+        (Path(where).parent / ".probe").rmdir()
+        writable = True
+    except OSError:
+        writable = False
+    if writable:  # nothing to refuse: the export goes through
+        assert main(commands[2]) == 0 and Path(commands[2][-1]).exists()
+        return
+    for args in commands:  # the line names the path as given, never a temporary file
+        assert_refused([args], f"{args[-2]} {args[-1]}: ", capsys)
+    assert not Path(where).exists()
+
+
 def _exception_classes() -> list[type[BaseException]]:
     """Every exception class defined in aesweep (the Ray modules aside: no Ray here)."""
     found = []

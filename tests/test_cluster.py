@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -13,7 +14,9 @@ from pathlib import Path
 import pytest
 
 from aesweep import failpoints
-from tests.ray_cluster import HANG_S, LocalCluster, episodes
+from tests.ray_cluster import HANG_S, LocalCluster, episodes, free_port
+
+REPO = Path(__file__).resolve().parents[1]
 
 SPEC = """\
 name: {name}
@@ -108,3 +111,42 @@ def test_killed_worker_node_loses_nothing(
         assert [len(r) for r in result["per_seed"]["returns"]] == [budget] * 2  # nothing lost
     # The trial from the dead node finished on the head.
     assert len({t["node_id"] for t in summary["trials"]}) == 1
+
+
+@pytest.mark.slow
+def test_the_local_cluster_script_stops_its_own_cluster_and_no_other(tmp_path: Path) -> None:
+    """`cluster/local-cluster.sh stop` ran `ray stop --force`, which stops every Ray on
+    the machine, another user's too. Now only the processes of its own cluster."""
+    other = LocalCluster(Path("/tmp") / f"aesweep-other-{os.getpid()}", num_cpus=1)
+    temp = Path("/tmp") / f"aesweep-script-{os.getpid()}"
+    (tmp_path / "home").mkdir()
+    env = {
+        **{k: v for k, v in os.environ.items() if not k.startswith("RAY_")},
+        "HOME": str(tmp_path / "home"),
+        "PORT": str(free_port()),
+        "DASHBOARD_PORT": str(free_port()),
+        "TEMP_DIR": str(temp),
+    }
+    script = [str(REPO / "cluster" / "local-cluster.sh")]
+
+    def script_processes() -> list[int]:
+        _, cmdlines = LocalCluster._process_table()
+        return [p for p, c in cmdlines.items() if str(temp).encode() in c and p != os.getpid()]
+
+    try:
+        theirs = set(other.processes())
+        start = subprocess.run(
+            [*script, "start", "1", "1"], env=env, capture_output=True, text=True, timeout=HANG_S
+        )
+        assert start.returncode == 0, start.stderr
+        assert "with 1 worker node(s)" in start.stdout and script_processes()
+        stop = subprocess.run(
+            [*script, "stop"], env=env, capture_output=True, text=True, timeout=HANG_S
+        )
+        assert stop.returncode == 0 and "stopped" in stop.stdout, stop.stderr
+        assert script_processes() == []
+        assert theirs and theirs <= set(other.processes())  # the other Ray lives on
+    finally:
+        other.stop()
+        subprocess.run([*script, "stop"], env=env, capture_output=True, timeout=HANG_S)
+        shutil.rmtree(temp, ignore_errors=True)

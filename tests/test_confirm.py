@@ -662,6 +662,34 @@ def test_two_races_started_at_once_under_one_folder_take_different_seeds(
     assert [name.split("-")[0] for name in records] == ["first", "second"]
 
 
+def test_a_plan_once_written_is_never_replaced_by_a_second_start(tmp_path: Path) -> None:
+    """Two `confirm`s of one sweep at once both found no plan; the second overwrote the
+    first's. The plan is now looked for again under the lock."""
+    spec = make_spec(tmp_path, RACE_SPEC)
+    settings = confirm.settings(spec, {})
+    exp = tmp_path / "res" / "listed"
+
+    def make(earlier: list[dict[str, Any]]) -> dict[str, Any]:
+        return confirm.make_plan(spec, {"trials": []}, settings, code_fingerprint(), earlier)
+
+    first, _ = confirm.new_plan(exp, make)
+    again, earlier = confirm.new_plan(exp, lambda e: pytest.fail("a second plan was made"))
+    assert again == first and earlier == []
+
+
+def test_a_plan_from_before_the_numerics_records_this_hosts_from_now_on() -> None:
+    code = code_fingerprint()
+    old_code = {k: v for k, v in code.items() if k not in ("numerics", "numerics_kernels")}
+    old = {"code": old_code, "rounds": []}
+    upgraded = confirm.with_numerics(old, code)
+    assert upgraded is not None and upgraded["code"] == code
+    assert confirm.with_numerics(upgraded, code) is None  # recorded: nothing to do
+    # From now on a run must compute as this host does, not only share its name.
+    other = {**code, "numerics": "0" * 16}
+    assert confirm.code_change(upgraded["code"], other, "a run") is not None
+    assert confirm.code_change(old_code, other, "a run") is None  # the name alone
+
+
 def test_the_race_takes_only_trials_that_ran_their_whole_budget(tmp_path: Path) -> None:
     spec = make_spec(tmp_path, ONE_SCENARIO)
     trials = summary(spec)["trials"]
