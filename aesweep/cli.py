@@ -175,16 +175,24 @@ def summary_table(result: dict[str, Any]) -> str:
         ("final_return", 1, None),
         ("eval_return", 1, None),
     ]
-    width = 24
-    lines = ["metric (IQM [95% CI])".ljust(width) + "".join(f"{a:>30}" for a, _ in arms)]
+    table = [["metric (IQM [95% CI])", *(a for a, _ in arms)]]
     for name, digits, above in rows:
         stats = [r["aggregate"].get(name) for _, r in arms]
-        cells = "".join(f"{format_stat(s, digits, above):>30}" for s in stats)
-        lines.append(name.ljust(width) + cells)
-    reached = "".join(
-        f"{sum(r['per_seed']['reached'])}/{len(r['seeds'])}".rjust(30) for _, r in arms
+        table.append([name, *(format_stat(s, digits, above) for s in stats)])
+    table.append(
+        [
+            "reached threshold",
+            *(f"{sum(r['per_seed']['reached'])}/{len(r['seeds'])}" for _, r in arms),
+        ]
     )
-    lines.append("reached threshold".ljust(width) + reached)
+    # Each column as wide as its widest cell, two spaces apart: a censored CI with its
+    # mark ("> 150000 [> 150000, > 150000]†") ran into the next column at a fixed width.
+    widths = [max(len(row[i]) for row in table) for i in range(len(table[0]))]
+    lines = [
+        row[0].ljust(widths[0])
+        + "".join(f"  {c:>{w}}" for c, w in zip(row[1:], widths[1:], strict=True))
+        for row in table
+    ]
     if "episodes" in censor:
         lines.append(f"> {censor['episodes']}: not reached within the budget (censored at N + 1)")
     if "gain" in result:
@@ -726,14 +734,39 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not ranked:
         raise UsageError(f"{exp_dir}: no finished trial to export yet")
     configs = [t["trial_config"] for t in ranked]
-    if args.format == "json":
-        text = json.dumps(configs[0] if args.top == 1 else configs, indent=1) + "\n"
+    decided = {c["trial_id"]: c["verdict"] for c in (confirmation or {}).get("candidates", [])}
+
+    def decision(trial_id: str) -> str | None:
+        """The race's verdict on it (None: not raced; the baseline: what best.yaml says)."""
+        if trial_id == "baseline":
+            return "no candidate decided better"
+        return decided.get(trial_id)
+
+    if args.format == "json" and args.top == 1:
+        text = json.dumps(configs[0], indent=1) + "\n"  # a config file, as best.yaml
+    elif args.format == "json":  # several: which is which, in what order, and why
+        entries = [
+            {
+                "rank": rank,
+                "trial_id": t["trial_id"],
+                "decision": decision(t["trial_id"]),
+                "config": t["trial_config"],
+            }
+            for rank, t in enumerate(ranked, 1)
+        ]
+        text = json.dumps({"sweep": spec.name, "configs": entries}, indent=1) + "\n"
     elif args.top == 1:
         text = f"# {ranked[0]['trial_id']} of sweep {spec.name!r}{note}\n" + yaml.safe_dump(
             configs[0], sort_keys=False
         )
-    else:
-        text = yaml.safe_dump_all(configs, sort_keys=False)
+    else:  # one document per config, each headed by its rank, trial and decision
+        documents = []
+        for rank, t in enumerate(ranked, 1):
+            decided_as = decision(t["trial_id"])
+            said = f" ({decided_as})" if decided_as else ""
+            head = f"# rank {rank}: {t['trial_id']} of sweep {spec.name!r}{said}\n"
+            documents.append(head + yaml.safe_dump(t["trial_config"], sort_keys=False))
+        text = "---\n".join(documents)
     if out is not None:
         from aesweep.jsonio import write_text_atomic
 

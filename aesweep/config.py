@@ -99,12 +99,32 @@ def at_most_entries(high: int) -> Rule:
     return lambda v: None if len(v) <= high else f"must have at most {high} entries, got {len(v)}"
 
 
+# What users call a choice by another name: the spelling closest to "bayes" is
+# "cmaes", but a user who writes it means Optuna's Gaussian-process sampler.
+SYNONYMS = {
+    "bayes": "gp",
+    "bayesian": "gp",
+    "gaussian_process": "gp",
+    "cma": "cmaes",
+    "cma-es": "cmaes",
+    "sobol": "qmc",
+    "nsga": "nsga2",
+    "nsga-ii": "nsga2",
+}
+
+
+def did_you_mean(value: object, choices: list[str]) -> str:
+    """`` (did you mean 'x'?)`` for the choice ``value`` most likely meant, or ``""``."""
+    meant = SYNONYMS.get(str(value).lower())
+    close = [meant] if meant in choices else difflib.get_close_matches(str(value), choices, n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def one_of(choices: Mapping[str, Any] | tuple[str, ...]) -> Rule:
     def rule(v: str) -> str | None:
         if v in choices:
             return None
-        close = difflib.get_close_matches(str(v), list(choices), n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        hint = did_you_mean(v, list(choices))
         return f"must be one of {', '.join(repr(c) for c in choices)}, got {v!r}{hint}"
 
     return rule
@@ -281,8 +301,7 @@ def _check_value(tp: Any, value: Any, path: str) -> Any:
     if origin is Literal:
         if value not in args:
             choices = ", ".join(repr(a) for a in args)
-            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            hint = did_you_mean(value, [str(a) for a in args])
             raise ConfigError(path, f"must be one of {choices}, got {value!r}{hint}")
         return value
     if origin is tuple:

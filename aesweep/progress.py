@@ -17,6 +17,11 @@ import numpy as np
 
 # The share of the samples (the most recent) that the trend and the speed are fitted on.
 RECENT = 0.5
+# Nothing is said before this many samples and this share of the budget: the first
+# episodes (crashes, at the start's speed) made `aesweep trial`'s bar say ~15 s, then
+# ~3 min two seconds later. "?" until then, not a number that will not hold.
+MIN_SAMPLES = 3
+MIN_SHARE = 0.05
 
 
 @dataclass(frozen=True)
@@ -39,20 +44,17 @@ def time_left(
     last = points[-1]
     if last.episodes >= budget:
         return 0.0
-    recent = points[-max(2, round(len(points) * RECENT)) :] if len(points) > 1 else points
-    if len(recent) >= 2:
-        first = recent[0]
-        steps, seconds = last.env_steps - first.env_steps, last.seconds - first.seconds
-        # Per-agent episode length over each interval, at the interval's midpoint.
-        pairs = list(itertools.pairwise(recent))
-        mids = np.array([(a.episodes + b.episodes) / 2 for a, b in pairs])
-        lengths = np.array(
-            [(b.env_steps - a.env_steps) / (agents * (b.episodes - a.episodes)) for a, b in pairs]
-        )
-    else:
-        steps, seconds = last.env_steps, last.seconds
-        mids = np.array([last.episodes / 2])
-        lengths = np.array([last.env_steps / (agents * last.episodes)])
+    if len(points) < MIN_SAMPLES or last.episodes < MIN_SHARE * budget:
+        return None  # too early to say
+    recent = points[-max(2, round(len(points) * RECENT)) :]
+    first = recent[0]
+    steps, seconds = last.env_steps - first.env_steps, last.seconds - first.seconds
+    # Per-agent episode length over each interval, at the interval's midpoint.
+    pairs = list(itertools.pairwise(recent))
+    mids = np.array([(a.episodes + b.episodes) / 2 for a, b in pairs])
+    lengths = np.array(
+        [(b.env_steps - a.env_steps) / (agents * (b.episodes - a.episodes)) for a, b in pairs]
+    )
     if steps <= 0 or seconds <= 0:
         return None
     speed = steps / seconds  # env steps (all agents) per second, recently

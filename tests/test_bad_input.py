@@ -57,7 +57,7 @@ CASES = [
         "space: {ae.noise_std: {type: float, low: 0, high: 1, log: true}}\n",
         "a log range needs low > 0",
     ),
-    ("unknown sampler", "search: {sampler: bayes}\n" + SPACE, "search.sampler: must be one of"),
+    ("unknown sampler", "search: {sampler: bayes}\n" + SPACE, "got 'bayes' (did you mean 'gp'?)"),
     ("name escaping storage", "name: ../../etc\n" + SPACE, "invalid experiment name"),
     ("absolute name", "name: /tmp/x\n" + SPACE, "invalid experiment name"),
 ]

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -156,3 +157,24 @@ def test_a_closed_pipe_stops_quietly(tmp_path: Path) -> None:
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 141 and err == ""
+
+
+def test_an_export_of_several_says_which_is_which(tmp_path: Path) -> None:
+    """`export --top 3 --format json` wrote three bare configs: no trial id, rank or
+    decision. Each now comes with them, and each YAML document is headed by them."""
+    race = str(Path(__file__).resolve().parents[1] / "docs/results/study/race")
+    cmd = [sys.executable, "-m", "aesweep.cli", "export", race, "--top", "3"]
+    as_json = subprocess.run([*cmd, "--format", "json"], capture_output=True, text=True)
+    assert as_json.returncode == 0, as_json.stderr
+    entries = json.loads(as_json.stdout)["configs"]
+    assert [(e["rank"], e["trial_id"], e["decision"]) for e in entries] == [
+        (1, "baseline", "no candidate decided better"),  # as best.yaml: nothing was
+        (2, "paper-latent-4", "undecided"),
+        (3, "search-2", "equivalent"),
+    ]
+    assert entries[0]["config"]["arm"] == "baseline" and entries[1]["config"]["arm"] == "ae"
+    as_yaml = subprocess.run(cmd, capture_output=True, text=True)
+    heads = [line for line in as_yaml.stdout.splitlines() if line.startswith("# rank")]
+    assert heads[1] == "# rank 2: paper-latent-4 of sweep 'study' (undecided)"
+    documents = list(yaml.safe_load_all(as_yaml.stdout))
+    assert [d["arm"] for d in documents] == ["baseline", "ae", "ae"]

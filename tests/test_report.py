@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import socket
 import warnings
 from dataclasses import replace
@@ -301,6 +302,15 @@ def test_trial_summary_table_marks_censoring_and_bounds() -> None:
     assert "> 8000" in steps  # the baseline's seed 0: C + 1
     assert "gain (geometric mean of baseline e2t / ae e2t): ≥ 2.45" in table
     assert "≥: a lower bound" in table
+    # A long censored cell (a new user's 150,000-step budget) ran into the next column.
+    long = {"iqm": 150001, "ci95": [150001, 150001], "few_seeds": True}
+    for run in (result, result["baseline"]):
+        run["aggregate"]["steps_to_threshold"] = long
+    result["censoring"] = {**(result.get("censoring") or {}), "step_ceiling": 150000}
+    rows = cli.summary_table(result).splitlines()[:8]
+    steps = next(line for line in rows if line.startswith("steps_to_threshold"))
+    assert re.split(r"\s{2,}", steps)[-2:] == ["> 150000 [> 150000, > 150000]†"] * 2
+    assert len({len(line) for line in rows}) == 1  # the columns line up
 
 
 # ---------------------------------------------------------------------------

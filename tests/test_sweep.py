@@ -116,7 +116,10 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     assert exported.returncode == 0, exported.stderr
     assert yaml.safe_load((tmp_path / "exported.yaml").read_text()) == best
     top = aesweep("export", str(exp), "--top", "3", "--format", "json", cwd=tmp_path)
-    assert len(json.loads(top.stdout)) == 3
+    exported_top = json.loads(top.stdout)["configs"]  # which is which, in rank order
+    assert [c["rank"] for c in exported_top] == [1, 2, 3]
+    assert exported_top[0]["trial_id"] == summary["best"]["trial_id"]
+    assert exported_top[0]["config"] == best and exported_top[0]["decision"] is None
     rerun = aesweep("trial", "exported.yaml", "--out", "again", "--episodes", "5", cwd=tmp_path)
     assert rerun.returncode == 0, rerun.stderr
     assert (
