@@ -325,10 +325,32 @@ def _best_yaml_line(confirmation: dict[str, Any]) -> str:
     return "best.yaml: the baseline config (no candidate decided better)"
 
 
+def _print_trackers(exp_dir: AnyPath) -> None:
+    """Where to look at the runs: TensorBoard over the event files Tune wrote in the sweep
+    folder, and the trackers the spec asked for."""
+    from aesweep import results
+
+    spec = results.load_experiment_spec(exp_dir)
+    print(f"tensorboard --logdir {exp_dir}   # every trial's reports (Tune's event files)")
+    if spec.tracking.mlflow is not None:
+        from aesweep import tracking
+
+        uri = tracking.tracking_uri(spec.tracking.mlflow, exp_dir)
+        opens = (
+            uri
+            if uri.startswith(("http://", "https://"))
+            else f"mlflow ui --backend-store-uri {uri}"
+        )
+        print(f"{opens}   # MLflow: the trials, baselines and race as runs")
+    if spec.tracking.wandb is not None and spec.tracking.wandb.mode == "offline":
+        print(f"wandb sync {exp_dir}/wandb/offline-run-*   # sends the offline W&B runs")
+
+
 def _print_best(summary: dict[str, Any], exp_dir: AnyPath) -> None:
     from aesweep import results
     from aesweep.metrics import BOUND_NOTES
 
+    _print_trackers(exp_dir)
     best = summary["best"]
     confirmation = summary.get("confirmed")
     if summary.get("race_spec") or summary.get("racing_search"):  # the race is the result

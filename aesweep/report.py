@@ -54,15 +54,6 @@ from aesweep.store import AnyPath, local_copy, local_folder
 Arm = tuple[str, dict[str, Any]]
 
 
-def _final_result(exp_dir: AnyPath, trial: dict[str, Any]) -> dict[str, Any] | None:
-    folder = results.scenario_folder(exp_dir, trial["scenario"])
-    dirs = [p for p in folder.glob(f"*_{trial['trial_id']}_*") if p.is_dir()]
-    files = sorted(
-        (f for d in dirs for f in d.glob(f"checkpoint_*/{results.RESULT_FILE}")), key=str
-    )
-    return json.loads(files[-1].read_text()) if files else None
-
-
 def _save(fig: Any, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -385,7 +376,7 @@ def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
     summary = results.summarize(exp_dir)
     cache = results.BaselineCache(exp_dir.parent / "baselines")
     ranked = results.ranked_trials(spec, summary["trials"])
-    full = {t["trial_id"]: r for t in ranked if (r := _final_result(exp_dir, t)) is not None}
+    full = {t["trial_id"]: r for t in ranked if (r := results.final_result(exp_dir, t)) is not None}
     plots: list[tuple[str, str]] = []
     baselines = {
         index: cache.get(results.scenario_baseline_key(exp_dir, spec, index))

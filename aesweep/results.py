@@ -197,6 +197,14 @@ def _trial_rows(exp_dir: AnyPath, index: int, baseline: bool = False) -> list[di
     return rows
 
 
+def final_result(exp_dir: AnyPath, trial: dict[str, Any]) -> dict[str, Any] | None:
+    """A finished trial's full result (its final checkpoint's ``result.json``), or None."""
+    folder = scenario_folder(exp_dir, trial["scenario"])
+    dirs = [p for p in folder.glob(f"*_{trial['trial_id']}_*") if p.is_dir()]
+    files = sorted((f for d in dirs for f in d.glob(f"checkpoint_*/{RESULT_FILE}")), key=str)
+    return dict(json.loads(files[-1].read_text())) if files else None
+
+
 def trial_progress(row: dict[str, Any], status: str, config: dict[str, Any]) -> dict[str, Any]:
     """How far a trial is: episodes done of its budget, its phase, and its time left
     (:func:`aesweep.progress.time_left`, while its DQN phase runs)."""

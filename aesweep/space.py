@@ -315,6 +315,48 @@ class ResourcesConfig:
 
 
 @dataclass(frozen=True)
+class MLflowConfig:
+    """``tracking.mlflow``: the sweep's trials, baselines and race as MLflow runs
+    (:mod:`aesweep.tracking`). ``uri`` None: ``MLFLOW_TRACKING_URI``, else a SQLite store
+    in the sweep folder; ``experiment`` None: the sweep's name."""
+
+    uri: str | None = None
+    experiment: str | None = None
+
+
+@dataclass(frozen=True)
+class WandbConfig:
+    """``tracking.wandb``: each trial's reports to Weights & Biases, through Ray Tune's
+    ``WandbLoggerCallback``; ``offline`` (the default) writes the run files under the
+    sweep folder's ``wandb/`` and sends nothing (``wandb sync`` sends them later)."""
+
+    project: str | None = None  # None: the sweep's name
+    mode: Literal["offline", "online", "disabled"] = "offline"
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    mlflow: MLflowConfig | None = None
+    wandb: WandbConfig | None = None
+
+
+def _parse_tracking(raw: Any) -> TrackingConfig:
+    if raw is None:
+        return TrackingConfig()
+    if not isinstance(raw, dict):
+        raise ConfigError("tracking", f"must be a mapping (mlflow, wandb), got {raw!r}")
+    for key in raw:
+        if key not in ("mlflow", "wandb"):
+            close = difflib.get_close_matches(str(key), ["mlflow", "wandb"], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(f"tracking.{key}", f"unknown tracker{hint}; allowed: mlflow, wandb")
+    return TrackingConfig(
+        mlflow=build(MLflowConfig, raw["mlflow"], "tracking.mlflow") if "mlflow" in raw else None,
+        wandb=build(WandbConfig, raw["wandb"], "tracking.wandb") if "wandb" in raw else None,
+    )
+
+
+@dataclass(frozen=True)
 class Candidate:
     """A config a race spec races as given: its name and its dotted-path settings."""
 
@@ -344,6 +386,7 @@ class SweepSpec:
     confirm: ConfirmConfig | None = None
     candidates: tuple[Candidate, ...] = ()
     race_search: RaceSearchConfig | None = None  # search.race: the search races
+    tracking: TrackingConfig = TrackingConfig()
 
     @property
     def is_race(self) -> bool:
@@ -400,6 +443,10 @@ class SweepSpec:
             if self.confirm
             else None,
             **({"candidates": [c.to_dict() for c in self.candidates]} if self.is_race else {}),
+            "tracking": {
+                name: None if tracker is None else tracker.__dict__
+                for name, tracker in self.tracking.__dict__.items()
+            },
         }
 
 
@@ -417,6 +464,7 @@ SWEEP_KEYS = (
     "max_failures",
     "confirm",
     "candidates",
+    "tracking",
 )
 
 
@@ -794,6 +842,7 @@ def sweep_spec_from_dict(
         confirm=confirm,
         candidates=candidates,
         race_search=race_search,
+        tracking=_parse_tracking(data.get("tracking")),
     )
 
 

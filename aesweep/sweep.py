@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import logging
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, TextIO
 
 import optuna
 import ray
@@ -29,7 +31,7 @@ from ray import tune
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 from ray.tune.search import ConcurrencyLimiter, Searcher
 
-from aesweep import confirm, failpoints
+from aesweep import confirm, failpoints, tracking
 from aesweep.fingerprint import code_fingerprint, kernel_digests, same_code
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
@@ -67,6 +69,11 @@ from aesweep.store import OUTAGE_PATIENCE_S, AnyPath, StorePath, tune_storage
 from aesweep.trainable import confirm_trial, train_trial
 
 Printer = Callable[[str], None]
+
+# How often Tune copies its driver's trial files (result.json, the event files) into the
+# sweep folder: its default, 300 s, left `aesweep status` showing each trial's progress
+# and time left minutes behind ("-" for every short trial).
+STATUS_SYNC_S = 15
 
 # Objectives that cannot be scored before the baseline has finished.
 NEEDS_BASELINE = ("gain", "probability_of_improvement")
@@ -193,12 +200,77 @@ def _make_tuner_parts(
         checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
         failure_config=tune.FailureConfig(max_failures=spec.max_failures),
         verbose=1,
+        callbacks=tracker_callbacks(spec, exp_dir),
+        sync_config=tune.SyncConfig(sync_period=STATUS_SYNC_S),
     )
     return trainable, tune_config, run_config
 
 
+class _TellMLflow(tune.Callback):
+    """Each trial to MLflow as it finishes (the driver's; what a dead driver missed is
+    told when the sweep's outputs are next written)."""
+
+    def __init__(self, spec: SweepSpec, exp_dir: AnyPath) -> None:
+        self.spec, self.exp_dir = spec, exp_dir
+
+    def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
+        tracking.sync(self.exp_dir, self.spec, summarize(self.exp_dir))
+
+
+def tracker_callbacks(spec: SweepSpec, exp_dir: AnyPath) -> list[tune.Callback]:
+    """Tune callbacks for the spec's trackers: MLflow's, and W&B's own Tune callback."""
+    callbacks: list[tune.Callback] = []
+    if spec.tracking.mlflow is not None:
+        callbacks.append(_TellMLflow(spec, exp_dir))
+    wandb = spec.tracking.wandb
+    if wandb is not None:
+        from ray.air.integrations.wandb import WandbLoggerCallback
+
+        # The run files in the sweep folder (an s3:// sweep: W&B's own ./wandb).
+        where: dict[str, Any] = {} if isinstance(exp_dir, StorePath) else {"dir": str(exp_dir)}
+        if wandb.mode != "online":  # (Ray's callback asks for an API key unless it reads
+            os.environ["WANDB_MODE"] = wandb.mode  # this mode from the environment)
+        callbacks.append(
+            WandbLoggerCallback(
+                project=wandb.project or spec.name, group=spec.name, mode=wandb.mode, **where
+            )
+        )
+    return callbacks
+
+
 # ---------------------------------------------------------------------------
 # Running
+
+
+class _WithoutTuneHint(io.TextIOBase):
+    """The driver's stdout without Tune's TensorBoard hint, which names its own staging
+    folder under /tmp/ray; `run` and `resume` end by naming the sweep folder instead."""
+
+    HINT = "To visualize your results with TensorBoard"
+
+    def __init__(self, out: TextIO) -> None:
+        self.out, self.pending = out, ""
+
+    def write(self, text: str) -> int:
+        self.pending += text
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            if not line.startswith(self.HINT):
+                self.out.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.out.flush()
+
+
+@contextlib.contextmanager
+def _without_tune_hint() -> Iterator[None]:
+    filtered = _WithoutTuneHint(sys.stdout)
+    try:
+        with contextlib.redirect_stdout(filtered):
+            yield
+    finally:
+        filtered.out.write(filtered.pending)  # a last line with no newline yet
 
 
 def fit(
@@ -222,7 +294,8 @@ def fit(
         else:
             tuner = new_tuner()
         try:
-            grid = tuner.fit()
+            with _without_tune_hint():
+                grid = tuner.fit()
             line = retry_line(folder, what)
             if line:  # Tune's table above heads them "errored": say how they ended
                 say(line)
@@ -402,6 +475,7 @@ def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
     choice = confirm.best_choice(spec, confirmation, summary["best"])
     if choice is not None:
         write_yaml_atomic(exp_dir / BEST_FILE, choice.config, header=choice.header)
+    tracking.sync(exp_dir, spec, summary)  # (once each: what MLflow has is not told again)
     return summary
 
 
@@ -808,6 +882,7 @@ def _fit_runs(
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
                 failure_config=tune.FailureConfig(max_failures=spec.max_failures),
                 verbose=1,
+                sync_config=tune.SyncConfig(sync_period=STATUS_SYNC_S),
             ),
         )
 

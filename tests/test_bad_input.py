@@ -58,6 +58,10 @@ CASES = [
         "a log range needs low > 0",
     ),
     ("unknown sampler", "search: {sampler: bayes}\n" + SPACE, "got 'bayes' (did you mean 'gp'?)"),
+    ("unknown tracker", "tracking: {mlfow: {}}\n" + SPACE, "tracking.mlfow: unknown tracker"),
+    ("tracker not a mapping", "tracking: [mlflow]\n" + SPACE, "tracking: must be a mapping"),
+    ("wandb mode", "tracking: {wandb: {mode: loud}}\n" + SPACE, "tracking.wandb.mode: must be"),
+    ("mlflow key", "tracking: {mlflow: {url: x}}\n" + SPACE, "tracking.mlflow.url: unknown key"),
     ("name escaping storage", "name: ../../etc\n" + SPACE, "invalid experiment name"),
     ("absolute name", "name: /tmp/x\n" + SPACE, "invalid experiment name"),
 ]

@@ -173,6 +173,7 @@ def test_the_keys_follow_what_the_kernels_compute_not_their_name() -> None:
     assert "learn" in differ and "contractive" in differ and "act" not in differ
     assert native["baseline_key"] != default["baseline_key"]
     assert native["result_key"] != default["result_key"]
+    assert native["numerics"] == numerics()  # a fresh process computes this one's
     same = native["numerics"] == avx2["numerics"]
     assert (native["baseline_key"] == avx2["baseline_key"]) == same
     assert (native["result_key"] == avx2["result_key"]) == same
@@ -214,15 +215,6 @@ def test_codes_compare_by_their_numerics_and_old_ones_by_the_capability_name() -
     assert same_code(old, code)
     assert code_differences({**old, "cpu_capability": "DEFAULT"}, code) == ["cpu_capability"]
     assert "cpu_capability" not in baseline_fingerprint()  # hosts that compute alike share
-
-
-def test_the_numerics_battery_is_the_same_in_every_process() -> None:
-    probe = "from aesweep.fingerprint import numerics; print(numerics())"
-    runs = [
-        subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
-        for _ in range(2)
-    ]
-    assert runs[0].stdout == runs[1].stdout == numerics() + "\n"
 
 
 def test_the_code_a_result_was_computed_with() -> None:

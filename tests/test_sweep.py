@@ -96,6 +96,11 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     exp = tmp_path / "res" / "smoke"
     summary = json.loads((exp / "summary.json").read_text())
     assert summary["num_trials"] == 3 and summary["status_counts"] == {"TERMINATED": 3}
+    # TensorBoard: the event files are in the sweep folder, and the run says how to open
+    # them (Tune's own hint named its staging folder under /tmp/ray).
+    assert f"tensorboard --logdir {exp.absolute()}" in proc.stdout
+    assert "To visualize your results with TensorBoard" not in proc.stdout
+    assert len(list(exp.glob("scenario-0/train_trial_*/events.out.tfevents.*"))) == 4
     for trial in summary["trials"]:
         assert trial["finished_budget"] and trial["node_id"] and trial["pid"]
         assert set(trial["params"]) == {"ae.latent_dim", "ae.contractive_lambda"}
@@ -708,6 +713,23 @@ checkpoint_every: 10
         cluster.stop()
 
 
+def run_held_at(cluster: LocalCluster, tmp_path: Path, points: str) -> subprocess.Popen[bytes]:
+    """`aesweep run space.yaml --storage-path res` on the cluster, in the background, its
+    workers holding at the failpoints ``points`` (their files in ``tmp_path/points``)."""
+    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res"]
+    return subprocess.Popen(
+        [*cmd, "--address", cluster.address],
+        cwd=tmp_path,
+        env={
+            **cluster.client_env,
+            failpoints.SPEC_VAR: points,
+            failpoints.DIR_VAR: str(tmp_path / "points"),
+        },
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
 @pytest.mark.slow  # with the S3 kill tests; keeps the default suite under 10 min
 def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     cluster: LocalCluster, tmp_path: Path
@@ -720,18 +742,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     text = spec_text("crash", samples=4, concurrent=1, episodes=15, sampler="random")
     (tmp_path / "space.yaml").write_text(text)
     points = tmp_path / "points"
-    cmd = [sys.executable, "-m", "aesweep.cli", "run", "space.yaml", "--storage-path", "res"]
-    proc = subprocess.Popen(
-        [*cmd, "--address", cluster.address],
-        cwd=tmp_path,
-        env={
-            **cluster.client_env,
-            failpoints.SPEC_VAR: "mid-episode=pause",
-            failpoints.DIR_VAR: str(points),
-        },
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = run_held_at(cluster, tmp_path, "mid-episode=pause")
     exp = tmp_path / "res" / "crash" / "scenario-0"
 
     def finished_results() -> list[Path]:
