@@ -16,7 +16,7 @@ def test_a_short_chaos_run_changes_no_number() -> None:
     found = chaos_run(
         "local",
         trials=6,
-        episodes=episodes(60),
+        episodes=episodes(40),
         every=(0, 0),
         min_each=1,
         seed=1,

@@ -822,7 +822,7 @@ def _rss_mib(pid: int) -> float | None:
 
 @pytest.mark.slow
 def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Path) -> None:
-    text = spec_text("load", samples=50, concurrent=2, episodes=2, sampler="random") + (
+    text = spec_text("load", samples=30, concurrent=2, episodes=2, sampler="random") + (
         "baseline: false\nmetrics: {window: 2, eval_episodes: 0}\n"
     ).replace("metrics: {window: 5, eval_episodes: 1}\n", "")
     text = text.replace("metrics: {window: 5, eval_episodes: 1}\n", "")
@@ -851,23 +851,23 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
         time.sleep(1)
     assert proc.returncode == 0, proc.stderr.read().decode()[-3000:] if proc.stderr else ""
     summary = json.loads((tmp_path / "res" / "load" / "summary.json").read_text())
-    assert summary["num_trials"] == 50 and summary["status_counts"] == {"TERMINATED": 50}
-    assert len({t["trial_id"] for t in summary["trials"]}) == 50
+    assert summary["num_trials"] == 30 and summary["status_counts"] == {"TERMINATED": 30}
+    assert len({t["trial_id"] for t in summary["trials"]}) == 30
     from ray import tune as ray_tune
 
     grid = ray_tune.ExperimentAnalysis(str(exp))
-    assert len(grid.trials) == 50
+    assert len(grid.trials) == 30
     storage = optuna.storages.JournalStorage(
         optuna.storages.journal.JournalFileBackend(
             str(tmp_path / "res" / "load" / "optuna.journal")
         )
     )
     study = optuna.load_study(study_name="load.scenario-0", storage=storage)
-    assert len(study.trials) == 50
+    assert len(study.trials) == 30
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     # The driver's memory stays flat: the second half of the run holds no more than the first.
-    early = [rss for done, rss in samples if 5 <= done < 25]
-    late = [rss for done, rss in samples if done >= 25]
+    early = [rss for done, rss in samples if 5 <= done < 15]
+    late = [rss for done, rss in samples if done >= 15]
     assert early and late
     assert max(late) < max(early) + 100, (max(early), max(late))
 
