@@ -227,8 +227,22 @@ def check_backend_installed(config: TrialConfig) -> None:
         raise UsageError(problem)
 
 
+def note_dqn_settings(config: TrialConfig) -> None:
+    """Say, on another env than LunarLander, that the DQN's defaults are LunarLander's:
+    with them CartPole-v1 learned nothing in 150 episodes (AUC at a random policy's)."""
+    from aesweep.registry import LUNAR_IDS
+
+    if config.scenario.env_id not in LUNAR_IDS:
+        print(
+            f"aesweep: note: the DQN settings (dqn.*) default to LunarLander's; on "
+            f"{config.scenario.env_id} set them for it (README: Trial config)",
+            file=sys.stderr,
+        )
+
+
 def cmd_trial(args: argparse.Namespace) -> int:
     config = _trial_config(args)
+    note_dqn_settings(config)
     check_backend_installed(config)
     out = local_path(args.out, "--out")
     result_path = out / "result.json"
@@ -268,6 +282,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     data = load_yaml_mapping(args.config, error=ConfigError)
     if is_sweep_file(data):
         spec = load_sweep_spec(args.config)
+        note_dqn_settings(spec.trial)
         print(yaml.safe_dump(spec.to_dict(), sort_keys=False).rstrip())
         if spec.race_search is not None:
             r = spec.race_search
@@ -292,6 +307,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
             print(f"{args.config}: valid sweep spec ({total} trials)")
     else:
         config = load_trial_config(args.config)
+        note_dqn_settings(config)
         print(yaml.safe_dump(config.to_dict(), sort_keys=False).rstrip())
         print(f"{args.config}: valid trial config")
     return 0
@@ -463,6 +479,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{exp_dir} already holds a sweep: `aesweep resume {exp_dir}` continues it, "
             "or choose another --name"
         )
+    note_dqn_settings(spec.trial)  # (after every refusal: a refused run says one line)
     if args.dashboard_host != "127.0.0.1":
         print(
             f"aesweep: warning: the Ray dashboard will listen on {args.dashboard_host}; anyone "

@@ -178,3 +178,17 @@ def test_an_export_of_several_says_which_is_which(tmp_path: Path) -> None:
     assert heads[1] == "# rank 2: paper-latent-4 of sweep 'study' (undecided)"
     documents = list(yaml.safe_load_all(as_yaml.stdout))
     assert [d["arm"] for d in documents] == ["baseline", "ae", "ae"]
+
+
+def test_another_env_is_told_the_dqn_settings_are_lunarlanders(tmp_path: Path) -> None:
+    """On CartPole the LunarLander defaults learned nothing in 150 episodes, and nothing
+    said so."""
+    (tmp_path / "cartpole.yaml").write_text(
+        "scenario: {env_id: CartPole-v1}\nseeds: 2\nae: {bounds: rollouts}\n"
+    )
+    (tmp_path / "lunar.yaml").write_text("seeds: 2\n")
+    cartpole = aesweep("validate", "cartpole.yaml", cwd=tmp_path)
+    lunar = aesweep("validate", "lunar.yaml", cwd=tmp_path)
+    assert cartpole.returncode == 0 and lunar.returncode == 0
+    assert "the DQN settings (dqn.*) default to LunarLander's; on CartPole-v1" in cartpole.stderr
+    assert "LunarLander's" not in lunar.stderr
