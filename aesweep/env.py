@@ -335,6 +335,9 @@ class NoiseRows:
         return self.blocks[:, self.cursor - 1]
 
 
+_STATE_NAMES = ("info:env_id", "elapsed_step", "done", "trunc", "reward", "obs")
+
+
 class EnvPoolEnvs:
     """K EnvPool environments stepped in one call (synchronous, one thread).
 
@@ -368,6 +371,20 @@ class EnvPoolEnvs:
         obs_dim = int(self.pool.observation_space.shape[0])
         self.noise = NoiseRows(scenario.obs_noise_std, [stream(s, noise) for s in seeds], obs_dim)
         self.all_agents = np.arange(self.k, dtype=np.int32)
+        # The pool's own send and receive: its Python `step` converts the action through
+        # a dict, checks it, reads the `config` property (inspect.cleandoc) and builds an
+        # info dict on every call, 0.5 s of a K = 16 baseline's 4.3 s in EnvPool. Same
+        # C++ calls, same numbers (tests/test_envpool.py).
+        keys = self.pool._state_keys
+        self._state = {name: keys.index(name) for name in _STATE_NAMES}
+        self._action_order = list(self.pool._spec._action_keys)
+        self._actions = np.zeros(self.k, dtype=np.int32)
+
+    def _step(self, actions: np.ndarray, ids: np.ndarray) -> list[np.ndarray]:
+        """EnvPool's step of agents ``ids`` (int32) by ``actions``, its raw state list."""
+        sent = {"env_id": ids, "players.env_id": ids, "action": actions}  # one player each
+        self.pool._send([sent[name] for name in self._action_order])
+        return list(self.pool._recv())
 
     def _noisy(self, obs: np.ndarray, agents: np.ndarray) -> np.ndarray:
         if self.noise.std == 0.0:
@@ -390,12 +407,17 @@ class EnvPoolEnvs:
         terminated: np.ndarray,
     ) -> tuple[list[int], list[int]]:
         ids = self.all_agents if len(active) == self.k else np.asarray(active, np.int32)
-        obs, reward, term, truncated, info = self.pool.step(actions[ids].astype(np.int32), ids)
-        agents = info["env_id"]
-        next_obs[agents] = self._noisy(obs, agents)
-        rewards[agents] = reward
+        chosen = self._actions[: len(ids)]
+        np.take(actions, ids, out=chosen, mode="clip")  # (int64 in, int32 out)
+        state = self._step(chosen, ids)
+        index = self._state
+        agents = state[index["info:env_id"]]
+        done, truncated = state[index["done"]], state[index["trunc"]]
+        term = done & ~truncated  # gymnasium's terminated, as EnvPool's own step gives it
+        next_obs[agents] = self._noisy(state[index["obs"]], agents)
+        rewards[agents] = state[index["reward"]]
         terminated[agents] = term
-        fresh = info["elapsed_step"] == 0  # EnvPool's reset step after an episode ended
+        fresh = state[index["elapsed_step"]] == 0  # the reset step after an episode ended
         ended = agents[(term | truncated) & ~fresh]
         return ended.tolist(), agents[fresh].tolist()
 

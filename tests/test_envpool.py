@@ -48,6 +48,41 @@ def test_reset_step_after_an_episode_end_is_reported_apart() -> None:
     envs.close()
 
 
+def test_the_pools_own_send_and_receive_give_its_steps_numbers() -> None:
+    """EnvPoolEnvs steps through the pool's own send and receive (its Python `step`
+    costs more than the C++ underneath): every observation, reward, end and reset step
+    as the pool's public `step` gives them, with agents retiring part-way."""
+    from aesweep.seeding import int_seed
+
+    seeds = lander(seeds=4).seed_list
+    envs = make_envs(
+        ScenarioConfig(backend="envpool", obs_noise_std=0.0), seeds, "obs_noise", "env_reset"
+    )
+    assert isinstance(envs, EnvPoolEnvs)
+    public = envs._make([int_seed(s, "env_reset") for s in seeds])  # a twin pool, stepped publicly
+    np.testing.assert_array_equal(envs.reset_all(), public.reset()[0])
+    rng = np.random.default_rng(7)
+    next_obs = np.zeros((4, 8), np.float32)
+    rewards, terminated = np.zeros(4), np.zeros(4)
+    active = [0, 1, 2, 3]
+    for t in range(600):
+        if t == 300:
+            active = [0, 2, 3]  # agent 1 retired: the others step on their own
+        actions = rng.integers(0, 4, size=4)
+        ended, fresh = envs.step(actions, active, next_obs, rewards, terminated)
+        ids = np.asarray(active, np.int32)
+        obs, reward, term, trunc, info = public.step(actions[ids].astype(np.int32), ids)
+        agents = info["env_id"]
+        np.testing.assert_array_equal(next_obs[agents], obs)
+        np.testing.assert_array_equal(rewards[agents], reward)
+        np.testing.assert_array_equal(terminated[agents], term)
+        starts = info["elapsed_step"] == 0
+        assert fresh == agents[starts].tolist()
+        assert ended == agents[(term | trunc) & ~starts].tolist()
+    public.close()
+    envs.close()
+
+
 def test_noise_rows_follow_each_agents_own_stream() -> None:
     """Agent 0's noise is the same beside one other agent or two, and has the σ asked."""
     two = NoiseRows(0.1, [stream(5, "obs_noise"), stream(6, "obs_noise")], 8)
