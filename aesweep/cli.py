@@ -227,12 +227,23 @@ def check_backend_installed(config: TrialConfig) -> None:
         raise UsageError(problem)
 
 
+def _check_tracking(spec: Any, exp_dir: AnyPath) -> None:
+    """Refuse, before Ray starts, a tracker that could never be told (exit 2)."""
+    from aesweep import tracking
+
+    try:
+        tracking.check_tracking(spec, exp_dir)
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+
+
 def note_dqn_settings(config: TrialConfig) -> None:
     """Say, on another env than LunarLander, that the DQN's defaults are LunarLander's:
     with them CartPole-v1 learned nothing in 150 episodes (AUC at a random policy's)."""
+    from aesweep.config import DQNConfig
     from aesweep.registry import LUNAR_IDS
 
-    if config.scenario.env_id not in LUNAR_IDS:
+    if config.scenario.env_id not in LUNAR_IDS and config.dqn == DQNConfig():
         print(
             f"aesweep: note: the DQN settings (dqn.*) default to LunarLander's; on "
             f"{config.scenario.env_id} set them for it (README: Trial config)",
@@ -358,7 +369,8 @@ def _print_trackers(exp_dir: AnyPath) -> None:
             else f"mlflow ui --backend-store-uri {uri}"
         )
         print(f"{opens}   # MLflow: the trials, baselines and race as runs")
-    if spec.tracking.wandb is not None and spec.tracking.wandb.mode == "offline":
+    wandb = spec.tracking.wandb
+    if wandb is not None and wandb.mode == "offline" and isinstance(exp_dir, Path):
         print(f"wandb sync {exp_dir}/wandb/offline-run-*   # sends the offline W&B runs")
 
 
@@ -479,6 +491,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{exp_dir} already holds a sweep: `aesweep resume {exp_dir}` continues it, "
             "or choose another --name"
         )
+    _check_tracking(spec, exp_dir)
     note_dqn_settings(spec.trial)  # (after every refusal: a refused run says one line)
     if args.dashboard_host != "127.0.0.1":
         print(
@@ -510,6 +523,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
 
     spec = results.load_experiment_spec(exp_dir)
     check_backend_installed(spec.trial)
+    _check_tracking(spec, exp_dir)
     # The lease comes first: while a driver lives, even one writing its last summary, the
     # answer is "it is driven", whatever the folder holds at this instant.
     with lease.hold(exp_dir, "resume"):  # refused, before Ray starts, while a driver lives

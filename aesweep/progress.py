@@ -17,10 +17,11 @@ import numpy as np
 
 # The share of the samples (the most recent) that the trend and the speed are fitted on.
 RECENT = 0.5
-# Nothing is said before this many samples and this share of the budget: the first
+# Nothing is said before this many samples (`status`: reports) and this share of the
+# budget: the first
 # episodes (crashes, at the start's speed) made `aesweep trial`'s bar say ~15 s, then
 # ~3 min two seconds later. "?" until then, not a number that will not hold.
-MIN_SAMPLES = 3
+MIN_SAMPLES = 2
 MIN_SHARE = 0.05
 
 

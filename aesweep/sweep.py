@@ -70,11 +70,6 @@ from aesweep.trainable import confirm_trial, train_trial
 
 Printer = Callable[[str], None]
 
-# How often Tune copies its driver's trial files (result.json, the event files) into the
-# sweep folder: its default, 300 s, left `aesweep status` showing each trial's progress
-# and time left minutes behind ("-" for every short trial).
-STATUS_SYNC_S = 15
-
 # Objectives that cannot be scored before the baseline has finished.
 NEEDS_BASELINE = ("gain", "probability_of_improvement")
 # Times a scenario is restored in-process after Ray killed a trial's worker.
@@ -201,7 +196,6 @@ def _make_tuner_parts(
         failure_config=tune.FailureConfig(max_failures=spec.max_failures),
         verbose=1,
         callbacks=tracker_callbacks(spec, exp_dir),
-        sync_config=tune.SyncConfig(sync_period=STATUS_SYNC_S),
     )
     return trainable, tune_config, run_config
 
@@ -214,7 +208,9 @@ class _TellMLflow(tune.Callback):
         self.spec, self.exp_dir = spec, exp_dir
 
     def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
-        tracking.sync(self.exp_dir, self.spec, summarize(self.exp_dir))
+        # Never the trial's failure: Tune would retry a finished trial for a tracker's
+        # outage. What is not told now is told when the outputs are next written.
+        tracking.sync_or_warn(self.exp_dir, self.spec, summarize(self.exp_dir))
 
 
 def tracker_callbacks(spec: SweepSpec, exp_dir: AnyPath) -> list[tune.Callback]:
@@ -250,17 +246,29 @@ class _WithoutTuneHint(io.TextIOBase):
 
     def __init__(self, out: TextIO) -> None:
         self.out, self.pending = out, ""
+        self.lock = threading.Lock()  # Ray's log thread prints worker lines here too
 
     def write(self, text: str) -> int:
-        self.pending += text
-        *lines, self.pending = self.pending.split("\n")
-        for line in lines:
-            if not line.startswith(self.HINT):
-                self.out.write(line + "\n")
+        with self.lock:
+            self.pending += text
+            *lines, self.pending = self.pending.split("\n")
+            for line in lines:
+                if not line.startswith(self.HINT):
+                    self.out.write(line + "\n")
         return len(text)
 
     def flush(self) -> None:
         self.out.flush()
+
+    def isatty(self) -> bool:
+        return self.out.isatty()
+
+    def fileno(self) -> int:
+        return self.out.fileno()
+
+    @property
+    def encoding(self) -> str:  # type: ignore[override]
+        return self.out.encoding
 
 
 @contextlib.contextmanager
@@ -475,7 +483,7 @@ def write_outputs(exp_dir: AnyPath) -> dict[str, Any]:
     choice = confirm.best_choice(spec, confirmation, summary["best"])
     if choice is not None:
         write_yaml_atomic(exp_dir / BEST_FILE, choice.config, header=choice.header)
-    tracking.sync(exp_dir, spec, summary)  # (once each: what MLflow has is not told again)
+    tracking.sync_or_warn(exp_dir, spec, summary)  # (once each; an outage only warns)
     return summary
 
 
@@ -882,7 +890,6 @@ def _fit_runs(
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
                 failure_config=tune.FailureConfig(max_failures=spec.max_failures),
                 verbose=1,
-                sync_config=tune.SyncConfig(sync_period=STATUS_SYNC_S),
             ),
         )
 

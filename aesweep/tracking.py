@@ -2,10 +2,11 @@
 
 Told from the driver, from what the sweep folder holds, once each: a run is found by
 its tag ``aesweep.key`` (``trial:<scenario>:<trial id>``, ``baseline:<scenario>``,
-``race``) within the sweep (tag ``aesweep.sweep``, the folder), so a resumed sweep, or
-one told again after a kill, adds only what is new and never a run twice. A run is
-made whole, then marked finished: one killed half-way is made again (its remains are
-deleted), not left beside the whole one.
+``race@<rounds>``) within the sweep (tag ``aesweep.sweep``: an id kept in the folder,
+``tracking_id.txt``), so a resumed sweep, or one told again after a kill, adds only what
+is new and never a run twice. A run is made whole, then marked finished: one killed
+half-way is made again (its remains are deleted), not left beside the whole one. A
+tracker's outage warns; it never fails a trial or the sweep.
 
 Each trial's run holds its searched params, its config (``config.yaml``), its aggregate
 metrics (IQM over seeds, with the 95 % bootstrap CI as ``<metric>_ci_low``/``_ci_high``),
@@ -22,7 +23,9 @@ Where: ``tracking.mlflow.uri``, else ``MLFLOW_TRACKING_URI``, else ``mlflow.db``
 from __future__ import annotations
 
 import os
+import sys
 import time
+import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,13 +35,15 @@ import yaml
 if TYPE_CHECKING:
     from mlflow.entities import Metric
 
+from aesweep.jsonio import write_text_atomic
 from aesweep.metrics import METRIC_NAMES, iqm
 from aesweep.results import BaselineCache, SweepError, final_result
 from aesweep.space import MLflowConfig, SweepSpec
 from aesweep.store import AnyPath
 
 KEY_TAG = "aesweep.key"
-SWEEP_TAG = "aesweep.sweep"
+SWEEP_TAG = "aesweep.sweep"  # the sweep's own id (SWEEP_ID_FILE), not its path
+SWEEP_ID_FILE = "tracking_id.txt"  # made once: the same sweep, wherever its folder is
 FINISHED = "FINISHED"
 _BATCH = 900  # MLflow takes at most 1000 metrics in one log_batch
 
@@ -57,6 +62,35 @@ def tracking_uri(config: MLflowConfig, exp_dir: AnyPath) -> str:
     return f"sqlite:///{exp_dir.absolute() / 'mlflow.db'}"
 
 
+def sweep_id(exp_dir: AnyPath) -> str:
+    """The sweep's id for its runs: made when it is first told, kept in the folder, so a
+    resume from another path or machine finds its runs, and another sweep that reuses the
+    path (deleted and run again) does not."""
+    path = exp_dir / SWEEP_ID_FILE
+    if path.exists():
+        return path.read_text().strip()
+    made = uuid.uuid4().hex
+    write_text_atomic(path, made + "\n")
+    return made
+
+
+def check_tracking(spec: SweepSpec, exp_dir: AnyPath) -> None:
+    """Refuse before Ray starts what could never be told (SweepError, one line)."""
+    if spec.tracking.mlflow is not None:
+        tracking_uri(spec.tracking.mlflow, exp_dir)
+
+
+def sync_or_warn(exp_dir: AnyPath, spec: SweepSpec, summary: dict[str, Any]) -> int:
+    """:func:`sync`, with a tracker's failure a warning, never the sweep's: what it could
+    not tell is told when the outputs are next written (a resume too)."""
+    try:
+        return sync(exp_dir, spec, summary)
+    except Exception as err:  # an outage, a server refusing: the sweep goes on
+        text = " ".join(str(err).split())[:300]
+        print(f"aesweep: warning: MLflow: {type(err).__name__}: {text}", file=sys.stderr)
+        return 0
+
+
 def _experiment_id(client: Any, name: str, exp_dir: AnyPath) -> str:
     found = client.get_experiment_by_name(name)
     if found is not None:
@@ -69,14 +103,34 @@ def _experiment_id(client: Any, name: str, exp_dir: AnyPath) -> str:
 
 
 def _stat_metrics(aggregate: dict[str, Any]) -> dict[str, float]:
+    """IQM over seeds and its CI, as summary.json has them; ``reached`` is the share of
+    seeds that reached the threshold (its mean: the IQM of 0s and 1s is not a share)."""
     out = {}
     for name in METRIC_NAMES:
         stat = aggregate.get(name) or {}
-        if stat.get("iqm") is not None:
-            out[name] = float(stat["iqm"])
+        value = stat.get("mean") if name == "reached" else stat.get("iqm")
+        if value is not None:
+            out[name] = float(value)
+        if name == "reached":
+            continue
         for side, value in zip(("ci_low", "ci_high"), stat.get("ci95") or (), strict=False):
             out[f"{name}_{side}"] = float(value)
     return out
+
+
+def _marks(aggregate: dict[str, Any], gain: dict[str, Any] | None) -> dict[str, str]:
+    """What the numbers are: a censored IQM is a lower bound, a gain may be a bound, a
+    CI over few seeds is marked (as the reports mark them ≥, ≤, ?, †)."""
+    tags = {}
+    for name in METRIC_NAMES:
+        stat = aggregate.get(name) or {}
+        if stat.get("lower_bound"):
+            tags[f"{name}.lower_bound"] = "true"
+        if stat.get("few_seeds"):
+            tags["few_seeds"] = "true"
+    if gain and gain.get("bound"):
+        tags["gain.bound"] = str(gain["bound"])
+    return tags
 
 
 def _comparison_metrics(gain: dict[str, Any] | None) -> dict[str, float]:
@@ -124,7 +178,7 @@ class _Sweep:
         self.client = MlflowClient(tracking_uri=tracking_uri(config, exp_dir))
         self.exp_dir, self.spec = exp_dir, spec
         self.experiment_id = _experiment_id(self.client, config.experiment or spec.name, exp_dir)
-        self.sweep = str(exp_dir)
+        self.sweep = sweep_id(exp_dir)
         self.runs: dict[str, Any] = {}
         for run in self.client.search_runs(
             [self.experiment_id],
@@ -136,8 +190,9 @@ class _Sweep:
                 self.runs[key] = run
             else:  # a run a kill left half-made (or a second): gone, it is made again
                 self.client.delete_run(run.info.run_id)
-        if "race" not in self.runs:  # the race's children go with an unfinished parent
-            for key in [k for k in self.runs if str(k).startswith("race:")]:
+        # A race's children go with a parent a kill left unfinished (made again whole).
+        for key in [k for k in self.runs if k.startswith("race@") and ":" in k]:
+            if key.split(":", 1)[0] not in self.runs:
                 self.client.delete_run(self.runs.pop(key).info.run_id)
 
     def has(self, key: str) -> bool:
@@ -191,6 +246,10 @@ class _Sweep:
         return str(run_id)
 
 
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def _config_params(config: dict[str, Any]) -> dict[str, Any]:
     return {
         "seeds": config["seeds"],
@@ -213,26 +272,37 @@ def sync(exp_dir: AnyPath, spec: SweepSpec, summary: dict[str, Any]) -> int:
         if sweep.has(key):
             sweep.add_missing(key, _comparison_metrics(trial.get("gain")))
             continue
-        if trial["status"] != "TERMINATED":
-            continue
+        # Finished: its final result is there (Tune calls the callback before it marks
+        # the trial TERMINATED); or stopped early by the scheduler, with its last report.
         result = final_result(exp_dir, trial)
-        if result is None:
+        stopped = result is None and trial["status"] == "TERMINATED"
+        if result is None and not stopped:
             continue
         tags = {
             "aesweep.kind": "trial",
             "aesweep.trial_id": trial["trial_id"],
             "aesweep.scenario": str(trial["scenario"]),
+            **_marks(result["aggregate"] if result else {}, trial.get("gain")),
         }
         if trial.get("duplicate_of"):
             tags["aesweep.duplicate_of"] = str(trial["duplicate_of"])
+        if stopped:  # its last report's figures, over the episodes it ran
+            tags["aesweep.stopped_early"] = f"after {trial.get('episodes')} episodes"
+            reported = {k: float(v) for k, v in trial["metrics"].items() if _number(v)}
+            metrics, curve, config = reported, None, trial["trial_config"]
+        else:
+            assert result is not None
+            metrics = _stat_metrics(result["aggregate"])
+            curve = _curve(result["per_seed"]["returns"], int(time.time() * 1000))
+            config = result["config"]
         sweep.log(
             key,
             trial["trial_id"],
             tags,
-            {**trial["params"], **_config_params(result["config"])},
-            {**_stat_metrics(result["aggregate"]), **_comparison_metrics(trial.get("gain"))},
-            _curve(result["per_seed"]["returns"], int(time.time() * 1000)),
-            result["config"],
+            {**trial["params"], **_config_params(trial["trial_config"])},
+            {**metrics, **_comparison_metrics(trial.get("gain"))},
+            curve,
+            config,
         )
         made += 1
     cache = BaselineCache(exp_dir.parent / "baselines")
@@ -253,12 +323,19 @@ def sync(exp_dir: AnyPath, spec: SweepSpec, summary: dict[str, Any]) -> int:
         )
         made += 1
     race = summary.get("confirmed")
-    if race and race.get("format") and race.get("finished") and not sweep.has("race"):
-        made += _log_race(sweep, race)
+    if race and race.get("format") and race.get("finished"):
+        key = race_key(race)
+        if not sweep.has(key):  # (an extended race is told again, at its new length)
+            made += _log_race(sweep, race, key)
     return made
 
 
-def _log_race(sweep: _Sweep, race: dict[str, Any]) -> int:
+def race_key(race: dict[str, Any]) -> str:
+    """A finished race's key: its rounds, so a race extended later is a run of its own."""
+    return f"race@{race['rounds_done']}"
+
+
+def _log_race(sweep: _Sweep, race: dict[str, Any], key: str) -> int:
     """The race's parent run, then each raced config as its child."""
     from mlflow.entities import Metric, Param
 
@@ -267,7 +344,7 @@ def _log_race(sweep: _Sweep, race: dict[str, Any]) -> int:
     parent = sweep.client.create_run(
         sweep.experiment_id,
         run_name="race",
-        tags={KEY_TAG: "race-in-progress", SWEEP_TAG: sweep.sweep, "aesweep.kind": "race"},
+        tags={KEY_TAG: f"{key}-in-progress", SWEEP_TAG: sweep.sweep, "aesweep.kind": "race"},
     )
     parent_id = parent.info.run_id
     at = int(time.time() * 1000)
@@ -285,7 +362,7 @@ def _log_race(sweep: _Sweep, race: dict[str, Any]) -> int:
             if decision.get(name) is not None:
                 metrics[name] = float(decision[name])
         sweep.log(
-            f"race:{row['trial_id']}",
+            f"{key}:{row['trial_id']}",
             str(row["trial_id"]),
             {
                 "aesweep.kind": "raced",
@@ -298,6 +375,6 @@ def _log_race(sweep: _Sweep, race: dict[str, Any]) -> int:
             parent=parent_id,
         )
     # Whole: now it is the race's run (a kill before this leaves it to be made again).
-    sweep.client.set_tag(parent_id, KEY_TAG, "race")
+    sweep.client.set_tag(parent_id, KEY_TAG, key)
     sweep.client.set_terminated(parent_id, FINISHED)
     return 1 + len(race["candidates"])

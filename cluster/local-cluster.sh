@@ -35,8 +35,15 @@ case "${1:-}" in
 import os, signal, sys, time
 from pathlib import Path
 
-temp, port = sys.argv[1].encode(), sys.argv[2]
-markers = (temp, f":{port} ".encode(), f"--port={port} ".encode())
+temp, port = sys.argv[1].rstrip("/").encode(), sys.argv[2]
+# Its temp dir (as a whole path), its head's port, a node's address of it; not a client
+# such as `aesweep run --address 127.0.0.1:6380`, which is no part of the cluster.
+markers = (
+    temp + b"/",
+    temp + b" ",
+    f"--port={port} ".encode(),
+    f"=127.0.0.1:{port} ".encode(),
+)
 
 
 def cluster() -> set[int]:

@@ -34,11 +34,11 @@ def test_steady_episodes_and_the_edges() -> None:
     lengths = np.full(300, 200.0)
     samples = trial(lengths[:100], agents=4, speed=1000.0, every=10)
     assert time_left(samples, budget=300, agents=4, time_limit=1000) == pytest.approx(160.0)
-    # Too early to say: fewer than 3 samples, or under 5 % of the budget done.
-    assert time_left(samples[:2], budget=300, agents=4, time_limit=1000) is None
+    # Too early to say: fewer than 2 samples, or under 5 % of the budget done.
+    assert time_left(samples[:1], budget=300, agents=4, time_limit=1000) is None
     few = trial(lengths[:12], agents=4, speed=1000.0, every=4)  # 3 samples, 12 of 300
     assert time_left(few, budget=300, agents=4, time_limit=1000) is None
-    assert time_left(samples[:3], budget=300, agents=4, time_limit=1000) == pytest.approx(216.0)
+    assert time_left(samples[:2], budget=300, agents=4, time_limit=1000) == pytest.approx(224.0)
     assert time_left([], budget=300, agents=4, time_limit=1000) is None
     done = trial(lengths, agents=4, speed=1000.0, every=10)
     assert time_left(done, budget=300, agents=4, time_limit=1000) == 0.0

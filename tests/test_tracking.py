@@ -59,7 +59,9 @@ def test_the_studys_race_is_told_once_as_a_parent_run_with_its_configs(tmp_path:
     assert latent4.data.metrics["lower"] == pytest.approx(row["decision"]["lower"])
     assert latent4.data.params["ae.latent_dim"] == "4"
     # A parent left half-made by a kill is made again, with its children, never twice.
-    client.set_tag(race.info.run_id, tracking.KEY_TAG, "race-in-progress")
+    key = tracking.race_key(json.loads((exp / "confirm.json").read_text()))
+    assert race.data.tags[tracking.KEY_TAG] == key == "race@4"
+    client.set_tag(race.info.run_id, tracking.KEY_TAG, f"{key}-in-progress")
     client.set_terminated(race.info.run_id, "RUNNING")
     assert tracking.sync(exp, spec, summary) == 1 + 7
     live = [r for r in client.search_runs([experiment.experiment_id])]
