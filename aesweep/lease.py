@@ -43,7 +43,7 @@ class Driver:
         return f"`aesweep {self.command}` (pid {self.pid} on {self.host}, since {started})"
 
 
-def _process_start(pid: int) -> str | None:
+def process_start(pid: int) -> str | None:
     """The start time of process ``pid`` (clock ticks since boot), or None if it is gone."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -64,12 +64,17 @@ def current(exp_dir: AnyPath) -> Driver | None:
         return None
 
 
+def process_alive(host: str, pid: int, start: str | None) -> bool | None:
+    """Whether the process ``pid`` that began at ``start`` on ``host`` still runs (None:
+    on another host, where it cannot be checked)."""
+    if host != socket.gethostname():
+        return None
+    return start is not None and process_start(pid) == start
+
+
 def alive(driver: Driver) -> bool | None:
     """Whether ``driver`` still runs: True, False, or None when it ran on another host."""
-    if driver.host != socket.gethostname():
-        return None
-    start = _process_start(driver.pid)
-    return start is not None and start == driver.process_start
+    return process_alive(driver.host, driver.pid, driver.process_start)
 
 
 def live_driver(exp_dir: AnyPath) -> Driver | None:
@@ -90,7 +95,7 @@ def hold(exp_dir: AnyPath, command: str) -> Iterator[Driver]:
         )
         raise LeaseHeld(f"{exp_dir} is driven by {other.describe()}{where}: wait for it to end")
     pid = os.getpid()
-    me = Driver(socket.gethostname(), pid, _process_start(pid), command, time.time())
+    me = Driver(socket.gethostname(), pid, process_start(pid), command, time.time())
     write_json_atomic(exp_dir / LEASE_FILE, me.__dict__)
     try:
         yield me

@@ -375,7 +375,10 @@ def _build_report(exp_dir: AnyPath, out_dir: Path, top: int) -> None:
     spec = results.load_experiment_spec(exp_dir)
     summary = results.summarize(exp_dir)
     cache = results.BaselineCache(exp_dir.parent / "baselines")
-    ranked = results.ranked_trials(spec, summary["trials"])
+    # A trial that repeats another's config (duplicate_of) has its numbers: shown once.
+    ranked = [
+        t for t in results.ranked_trials(spec, summary["trials"]) if not t.get("duplicate_of")
+    ]
     full = {t["trial_id"]: r for t in ranked if (r := results.final_result(exp_dir, t)) is not None}
     plots: list[tuple[str, str]] = []
     baselines = {
@@ -809,13 +812,15 @@ def _markdown(
 ) -> str:
     objective = spec.objectives[0]
     columns = _columns(objective.metric)
-    left_out = summary["num_trials"] - len(ranked)
+    repeats = sum(1 for t in summary["trials"] if t.get("duplicate_of"))
+    left_out = summary["num_trials"] - len(ranked) - repeats
     episodes = spec.trial.budget.episodes
     bounds = {str(g.get("bound")) for g in paired.values()} & set(BOUND_NOTES)
     lines = [f"# Sweep `{spec.name}`", ""]
     lines.append(
         results.progress_line(summary)
         + (f"; {left_out} not terminated are left out" if left_out else "")
+        + (f"; {repeats} repeating a shown config's are left out" if repeats else "")
         + f". Objective: {objective.mode} {objective.metric}; ranked by "
         + ", then ".join(summary["ranking"])
         + "."

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import tempfile
 import time
 from collections.abc import Callable
@@ -18,7 +19,7 @@ import ray
 import torch
 from ray import tune
 
-from aesweep import failpoints
+from aesweep import failpoints, lease
 from aesweep.config import TrialConfig
 from aesweep.confirm import FAILED_FILE
 from aesweep.dqn import DivergenceError, Progress
@@ -47,6 +48,8 @@ RESULT_FILE = "result.json"
 DIVERGED_FILE = "diverged.txt"
 STATE_FILE = "state.pt"
 KEY_FILE = "result_key.json"  # written when a trial finishes: its result's identity
+CLAIM_FILE = "claim.json"  # written when a trial starts computing: its key, its worker
+CLAIM_POLL_S = 1.0  # how often a trial waiting on a sibling computing its config looks
 
 
 def running_metrics(progress: Progress, config: TrialConfig, episodes: int) -> dict[str, Any]:
@@ -254,9 +257,14 @@ def run_reported(
     if finished is not None:
         report({**final_metrics(finished, known_baseline()), **trial_files.identity()})
         return finished
-    # Runs are deterministic: a suggestion the searcher repeats costs nothing.
+    # Runs are deterministic: a suggestion the searcher repeats costs nothing. One that
+    # a sibling is computing right now (its claim earlier than ours) is waited for.
     key = result_key(config.to_dict())
-    duplicate = trial_files.finished_sibling(key)
+    mine = trial_files.claim(key)
+    while (duplicate := trial_files.finished_sibling(key)) is None:
+        if trial_files.earlier_claim(key, mine) is None:
+            break
+        time.sleep(CLAIM_POLL_S)  # a state it waits for: the sibling ends, or dies
     if duplicate is not None:
         original, result = duplicate
         _report_final(
@@ -378,6 +386,44 @@ class _TrialStorage:
             mark = json.loads(text)
             if mark.get("key") == key and (result := sibling.final_result()) is not None:
                 return str(mark.get("trial_id")), result
+        return None
+
+    def claim(self, key: str) -> dict[str, Any]:
+        """Say this trial computes ``key``, and on which worker; a trial retried keeps
+        its first claim's time, so the order of claims never changes."""
+        pid = os.getpid()
+        old = self.read(CLAIM_FILE)
+        since = json.loads(old)["since"] if old else time.time()
+        claim = {
+            "key": key,
+            "trial_id": tune.get_context().get_trial_id(),
+            "since": since,
+            "host": socket.gethostname(),
+            "pid": pid,
+            "start": lease.process_start(pid),
+        }
+        self.write(CLAIM_FILE, json.dumps(claim))
+        return claim
+
+    def earlier_claim(self, key: str, mine: dict[str, Any]) -> dict[str, Any] | None:
+        """A sibling computing ``key`` that claimed it before this trial and still runs
+        on this host; None if there is none. (One on another host cannot be seen alive:
+        it is not waited for, and the config is computed twice, to the same numbers.)"""
+        import pyarrow.fs
+
+        parent = self.root.rsplit("/", 1)[0]
+        selector = pyarrow.fs.FileSelector(parent, allow_not_found=True)
+        for info in self._patiently(lambda: self.fs.get_file_info(selector)):
+            if info.type != pyarrow.fs.FileType.Directory or info.path == self.root:
+                continue
+            text = _TrialStorage.at(self.fs, info.path).read(CLAIM_FILE)
+            other = json.loads(text) if text else None
+            if not other or other["key"] != key:
+                continue
+            if (other["since"], other["trial_id"]) >= (mine["since"], mine["trial_id"]):
+                continue
+            if lease.process_alive(other["host"], other["pid"], other["start"]):
+                return dict(other)
         return None
 
     @staticmethod

@@ -140,7 +140,7 @@ def sweep(tmp_path: Path) -> Path:
         )
     # Its driver lives (this process holds the lease): c3 is running, not interrupted.
     pid = os.getpid()
-    driver = lease.Driver(socket.gethostname(), pid, lease._process_start(pid), "run", 0.0)
+    driver = lease.Driver(socket.gethostname(), pid, lease.process_start(pid), "run", 0.0)
     (exp / lease.LEASE_FILE).write_text(json.dumps(driver.__dict__))
     return exp
 
@@ -422,7 +422,7 @@ def test_autoencoder_legend_has_one_entry_per_config(
     monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
     summary = results.summarize(sweep)
     ranked = results.ranked_trials(results.load_experiment_spec(sweep), summary["trials"])
-    with_ae = [(t, report._final_result(sweep, t)) for t in ranked]
+    with_ae = [(t, results.final_result(sweep, t)) for t in ranked]
     report._ae_plot(with_ae, sweep / "ae.png")  # type: ignore[arg-type]
     (fig,) = figures
     texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

@@ -1331,6 +1331,38 @@ def test_repeated_suggestions_reuse_the_finished_result(
             assert t["metrics"] == originals[0]["metrics"]
 
 
+@pytest.mark.slow
+def test_a_config_suggested_to_two_trials_at_once_trains_once(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """Found by a new user: TPE suggested one config to two concurrent trials, 4 s
+    apart, and both trained it. The later claim now waits for the earlier's result."""
+    text = (
+        TINY_FIXED.format(name="twins")
+        .replace("{type: grid, values: [3]}", "{type: choice, values: [3]}")
+        .replace("budget: {episodes: 3}", "budget: {episodes: 12}")
+    )
+    text += "search: {sampler: random, num_samples: 2, max_concurrent: 2, seed: 1}\n"
+    (tmp_path / "space.yaml").write_text(text)
+    proc = on_cluster(cluster, "run", "space.yaml", "--storage-path", "res", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "res" / "twins" / "summary.json").read_text())
+    (original,) = [t for t in summary["trials"] if not t.get("duplicate_of")]
+    (twin,) = [t for t in summary["trials"] if t.get("duplicate_of")]
+    assert twin["duplicate_of"] == original["trial_id"]
+    assert twin["metrics"] == original["metrics"]
+    # Trained once: one trial ran the pipeline (the twin never began a phase of its own).
+    scenario = tmp_path / "res" / "twins" / "scenario-0"
+    (ran,) = [p.parent.name for p in scenario.glob("*/phase.json")]
+    assert original["trial_id"] in ran
+    # The report shows the config once.
+    report = aesweep("report", str(tmp_path / "res" / "twins"), "--out", "rep", cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    markdown = (tmp_path / "rep" / "report.md").read_text()
+    assert "1 repeating a shown config's are left out" in markdown
+    assert twin["trial_id"] not in markdown
+
+
 def test_baseline_is_a_tune_trial_and_a_gain_objective_waits_for_it(
     cluster: LocalCluster, tmp_path: Path
 ) -> None:
