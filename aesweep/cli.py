@@ -238,12 +238,14 @@ def _check_tracking(spec: Any, exp_dir: AnyPath) -> None:
 
 
 def note_dqn_settings(config: TrialConfig) -> None:
-    """Say, on another env than LunarLander, that the DQN's defaults are LunarLander's:
-    with them CartPole-v1 learned nothing in 150 episodes (AUC at a random policy's)."""
+    """Say, on an env with no DQN settings of its own (registry.DQN_DEFAULTS), that the
+    DQN's defaults are LunarLander's: with them CartPole-v1 learned nothing in 150
+    episodes (AUC at a random policy's) before it had its own."""
     from aesweep.config import DQNConfig
-    from aesweep.registry import LUNAR_IDS
+    from aesweep.registry import DQN_DEFAULTS, LUNAR_IDS
 
-    if config.scenario.env_id not in LUNAR_IDS and config.dqn == DQNConfig():
+    env_id = config.scenario.env_id
+    if env_id not in LUNAR_IDS and env_id not in DQN_DEFAULTS and config.dqn == DQNConfig():
         print(
             f"aesweep: note: the DQN settings (dqn.*) default to LunarLander's; on "
             f"{config.scenario.env_id} set them for it (README: Trial config)",

@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 from aesweep.registry import (
     BACKENDS,
+    DQN_DEFAULTS,
     LUNAR_IDS,
     EnvFacts,
     backend_problem,
@@ -266,7 +267,7 @@ class TrialConfig:
 
     @classmethod
     def from_dict(cls, data: Any, path: str = "") -> TrialConfig:
-        return build(cls, data, path)
+        return build(cls, _with_env_dqn_defaults(data), path)
 
     def with_overrides(self, overrides: Mapping[str, Any]) -> TrialConfig:
         """A new config with dotted-path values replaced, validated again."""
@@ -274,6 +275,19 @@ class TrialConfig:
         for dotted, value in overrides.items():
             set_dotted(data, dotted, value)
         return TrialConfig.from_dict(data)
+
+
+def _with_env_dqn_defaults(data: Any) -> Any:
+    """``data`` with its env's DQN settings (registry.DQN_DEFAULTS) under its own dqn.*."""
+    if not isinstance(data, Mapping):
+        return data  # (build says what is wrong with it)
+    scenario = data.get("scenario")
+    env_id = scenario.get("env_id") if isinstance(scenario, Mapping) else None
+    defaults = DQN_DEFAULTS.get(str(env_id or ScenarioConfig.env_id))
+    dqn = data.get("dqn")
+    if defaults is None or not (dqn is None or isinstance(dqn, Mapping)):
+        return data
+    return {**data, "dqn": {**defaults, **(dqn or {})}}
 
 
 # ---------------------------------------------------------------------------

@@ -47,6 +47,26 @@ def is_lower_better(metric: str) -> bool:
 # The LunarLander ids, whose state the paper's bounds (``ae.bounds: paper``) describe.
 LUNAR_IDS = ("LunarLander-v3", "LunarLander-v2")
 
+# DQN settings for environments other than LunarLander, whose settings the DQN's
+# defaults (config.DQNConfig) are; a config's own dqn.* keys override them. With the
+# defaults CartPole-v1 learned nothing in 150 episodes (AUC at a random policy's).
+# CartPole-v1: set by hand in session 16 (2026-12-21) from the PyTorch DQN tutorial's
+# soft target update (τ 0.005), with one learning step per env step, a 10× larger
+# learning rate and ε decaying over about 100 episodes. Measured, baseline arm, 4 seeds
+# × 200 episodes, σ_env 0 (docs/results/cartpole/): AUC IQM 161.8 [136.5, 254.8], every
+# seed 136–255, against a random policy's (ε fixed at 1) 22.4 [21.4, 23.1].
+DQN_DEFAULTS: dict[str, dict[str, float | int]] = {
+    "CartPole-v1": {
+        "lr": 1e-3,
+        "tau": 5e-3,
+        "learn_every": 1,
+        "batch_size": 64,
+        "buffer_size": 50_000,
+        "eps_decay": 0.97,
+        "eps_end": 0.02,
+    },
+}
+
 
 @dataclass(frozen=True)
 class EnvFacts:

@@ -180,15 +180,27 @@ def test_an_export_of_several_says_which_is_which(tmp_path: Path) -> None:
     assert [d["arm"] for d in documents] == ["baseline", "ae", "ae"]
 
 
-def test_another_env_is_told_the_dqn_settings_are_lunarlanders(tmp_path: Path) -> None:
+def test_an_env_gets_its_own_dqn_settings_or_is_told_they_are_lunarlanders(
+    tmp_path: Path,
+) -> None:
     """On CartPole the LunarLander defaults learned nothing in 150 episodes, and nothing
-    said so."""
+    said so. CartPole now has settings of its own (the registry's, under the config's
+    own dqn.*); an env with none is told."""
     (tmp_path / "cartpole.yaml").write_text(
-        "scenario: {env_id: CartPole-v1}\nseeds: 2\nae: {bounds: rollouts}\n"
+        "scenario: {env_id: CartPole-v1}\nseeds: 2\nae: {bounds: rollouts}\ndqn: {gamma: 0.98}\n"
+    )
+    (tmp_path / "acrobot.yaml").write_text(
+        "scenario: {env_id: Acrobot-v1}\nseeds: 2\nae: {bounds: env}\n"
     )
     (tmp_path / "lunar.yaml").write_text("seeds: 2\n")
-    cartpole = aesweep("validate", "cartpole.yaml", cwd=tmp_path)
-    lunar = aesweep("validate", "lunar.yaml", cwd=tmp_path)
-    assert cartpole.returncode == 0 and lunar.returncode == 0
-    assert "the DQN settings (dqn.*) default to LunarLander's; on CartPole-v1" in cartpole.stderr
-    assert "LunarLander's" not in lunar.stderr
+    runs = {
+        n: aesweep("validate", f"{n}.yaml", cwd=tmp_path) for n in ("cartpole", "acrobot", "lunar")
+    }
+    assert all(r.returncode == 0 for r in runs.values()), {n: r.stderr for n, r in runs.items()}
+    assert (
+        "the DQN settings (dqn.*) default to LunarLander's; on Acrobot-v1" in runs["acrobot"].stderr
+    )
+    assert "LunarLander's" not in runs["lunar"].stderr + runs["cartpole"].stderr
+    cartpole = yaml.safe_load(runs["cartpole"].stdout.split("\ncartpole.yaml:")[0])
+    assert cartpole["dqn"]["lr"] == 1e-3 and cartpole["dqn"]["learn_every"] == 1
+    assert cartpole["dqn"]["gamma"] == 0.98  # its own key over the registry's
