@@ -68,7 +68,7 @@ max_failures: 100
 """
 # --racing-search: the configs raced as proposed (search.race), in rounds of 2 fresh
 # seeds up to 6, at most 2 configs a round; α loose enough that a clear case can stop.
-RACE = ", race: {{round_seeds: 2, max_seeds: 6, alpha: 0.45, delta: 20, metric: auc}}"
+RACE = ", race: {round_seeds: 2, max_seeds: 6, alpha: 0.45, delta: 20, metric: auc}"
 KINDS = ("worker", "raylet", "driver", "head")
 HELD_AT = ("mid-episode", "after-checkpoint")  # where --at-points holds a worker to kill
 SKIP_HOLDS = 60  # --at-points: up to this many holds let go before each kill
