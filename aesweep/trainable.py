@@ -266,6 +266,7 @@ def run_reported(
             break
         time.sleep(CLAIM_POLL_S)  # a state it waits for: the sibling ends, or dies
     if duplicate is not None:
+        trial_files.end_claim(mine)
         original, result = duplicate
         _report_final(
             report,
@@ -305,6 +306,8 @@ def run_reported(
     except DivergenceError as err:
         trial_files.write(DIVERGED_FILE, str(err))
         raise
+    finally:  # however it ends (a scheduler's stop too): its worker may run another trial
+        trial_files.end_claim(mine)
     trial_files.write(
         KEY_FILE, json.dumps({"key": key, "trial_id": tune.get_context().get_trial_id()})
     )
@@ -393,7 +396,7 @@ class _TrialStorage:
         its first claim's time, so the order of claims never changes."""
         pid = os.getpid()
         old = self.read(CLAIM_FILE)
-        since = json.loads(old)["since"] if old else time.time()
+        since = json.loads(old)["since"] if old else time.time()  # (an ended one: again)
         claim = {
             "key": key,
             "trial_id": tune.get_context().get_trial_id(),
@@ -404,6 +407,11 @@ class _TrialStorage:
         }
         self.write(CLAIM_FILE, json.dumps(claim))
         return claim
+
+    def end_claim(self, claim: dict[str, Any]) -> None:
+        """This trial no longer computes its key: a sibling must not wait for it (Ray
+        may hand its worker process, alive, to another trial)."""
+        self.write(CLAIM_FILE, json.dumps({**claim, "ended": True}))
 
     def earlier_claim(self, key: str, mine: dict[str, Any]) -> dict[str, Any] | None:
         """A sibling computing ``key`` that claimed it before this trial and still runs
@@ -418,7 +426,7 @@ class _TrialStorage:
                 continue
             text = _TrialStorage.at(self.fs, info.path).read(CLAIM_FILE)
             other = json.loads(text) if text else None
-            if not other or other["key"] != key:
+            if not other or other["key"] != key or other.get("ended"):
                 continue
             if (other["since"], other["trial_id"]) >= (mine["since"], mine["trial_id"]):
                 continue
