@@ -159,29 +159,31 @@ def test_a_closed_pipe_stops_quietly(tmp_path: Path) -> None:
     assert proc.wait(timeout=60) == 141 and err == ""
 
 
-def test_an_export_of_several_says_which_is_which(tmp_path: Path) -> None:
+def test_an_export_of_several_says_which_is_which(capsys: pytest.CaptureFixture[str]) -> None:
     """`export --top 3 --format json` wrote three bare configs: no trial id, rank or
     decision. Each now comes with them, and each YAML document is headed by them."""
+    from aesweep.cli import main
+
     race = str(Path(__file__).resolve().parents[1] / "docs/results/study/race")
-    cmd = [sys.executable, "-m", "aesweep.cli", "export", race, "--top", "3"]
-    as_json = subprocess.run([*cmd, "--format", "json"], capture_output=True, text=True)
-    assert as_json.returncode == 0, as_json.stderr
-    entries = json.loads(as_json.stdout)["configs"]
+    cmd = ["export", race, "--top", "3"]
+    assert main([*cmd, "--format", "json"]) == 0  # (in this process: no interpreter start)
+    entries = json.loads(capsys.readouterr().out)["configs"]
     assert [(e["rank"], e["trial_id"], e["decision"]) for e in entries] == [
         (1, "baseline", "no candidate decided better"),  # as best.yaml: nothing was
         (2, "paper-latent-4", "undecided"),
         (3, "search-2", "equivalent"),
     ]
     assert entries[0]["config"]["arm"] == "baseline" and entries[1]["config"]["arm"] == "ae"
-    as_yaml = subprocess.run(cmd, capture_output=True, text=True)
-    heads = [line for line in as_yaml.stdout.splitlines() if line.startswith("# rank")]
+    assert main(cmd) == 0
+    as_yaml = capsys.readouterr().out
+    heads = [line for line in as_yaml.splitlines() if line.startswith("# rank")]
     assert heads[1] == "# rank 2: paper-latent-4 of sweep 'study' (undecided)"
-    documents = list(yaml.safe_load_all(as_yaml.stdout))
+    documents = list(yaml.safe_load_all(as_yaml))
     assert [d["arm"] for d in documents] == ["baseline", "ae", "ae"]
 
 
 def test_an_env_gets_its_own_dqn_settings_or_is_told_they_are_lunarlanders(
-    tmp_path: Path,
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """On CartPole the LunarLander defaults learned nothing in 150 episodes, and nothing
     said so. CartPole now has settings of its own (the registry's, under the config's
@@ -193,14 +195,14 @@ def test_an_env_gets_its_own_dqn_settings_or_is_told_they_are_lunarlanders(
         "scenario: {env_id: Acrobot-v1}\nseeds: 2\nae: {bounds: env}\n"
     )
     (tmp_path / "lunar.yaml").write_text("seeds: 2\n")
-    runs = {
-        n: aesweep("validate", f"{n}.yaml", cwd=tmp_path) for n in ("cartpole", "acrobot", "lunar")
-    }
-    assert all(r.returncode == 0 for r in runs.values()), {n: r.stderr for n, r in runs.items()}
-    assert (
-        "the DQN settings (dqn.*) default to LunarLander's; on Acrobot-v1" in runs["acrobot"].stderr
-    )
-    assert "LunarLander's" not in runs["lunar"].stderr + runs["cartpole"].stderr
-    cartpole = yaml.safe_load(runs["cartpole"].stdout.split("\ncartpole.yaml:")[0])
+    from aesweep.cli import main
+
+    runs = {}
+    for name in ("cartpole", "acrobot", "lunar"):  # (in this process: no interpreter start)
+        assert main(["validate", str(tmp_path / f"{name}.yaml")]) == 0
+        runs[name] = capsys.readouterr()
+    assert "the DQN settings (dqn.*) default to LunarLander's; on Acrobot-v1" in runs["acrobot"].err
+    assert "LunarLander's" not in runs["lunar"].err + runs["cartpole"].err
+    cartpole = yaml.safe_load(runs["cartpole"].out.split(f"\n{tmp_path / 'cartpole.yaml'}:")[0])
     assert cartpole["dqn"]["lr"] == 1e-3 and cartpole["dqn"]["learn_every"] == 1
     assert cartpole["dqn"]["gamma"] == 0.98  # its own key over the registry's
