@@ -275,7 +275,13 @@ def sync(exp_dir: AnyPath, spec: SweepSpec, summary: dict[str, Any]) -> int:
         # Finished: its final result is there (Tune calls the callback before it marks
         # the trial TERMINATED); or stopped early by the scheduler, with its last report.
         result = final_result(exp_dir, trial)
-        stopped = result is None and trial["status"] == "TERMINATED"
+        # (One that ran its whole budget but whose result is not there yet waits for the
+        # next sync: told as stopped early, it would never be told whole.)
+        stopped = (
+            result is None
+            and trial["status"] == "TERMINATED"
+            and not trial.get("finished_budget", False)
+        )
         if result is None and not stopped:
             continue
         tags = {
