@@ -1182,8 +1182,9 @@ def round_results(
             continue
         finals: list[AnyPath] = sorted(trial_dir.glob("checkpoint_*/result.json"), key=str)
         failures: list[AnyPath] = sorted(trial_dir.glob(f"checkpoint_*/{FAILED_FILE}"), key=str)
-        if name and finals:
-            results[name] = json.loads(finals[-1].read_text())
+        final = read_json_settled(finals[-1]) if finals else None  # (None: its copy cut)
+        if name and final is not None:
+            results[name] = final
         elif name and failures:
             failed[name] = str(json.loads(failures[-1].read_text())["reason"])
     return results, failed

@@ -28,8 +28,13 @@ def write_text_atomic(path: AnyPath, text: str) -> None:
 
     In an object store, one upload of the whole text: the object appears whole or not.
     """
+    write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: AnyPath, data: bytes) -> None:
+    """:func:`write_text_atomic` for bytes."""
     if isinstance(path, StorePath):
-        path.write_text(text)
+        path.write_bytes(data)
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -37,8 +42,8 @@ def write_text_atomic(path: AnyPath, text: str) -> None:
     except OSError as err:  # (its message would name the temporary file, not the user's)
         raise OSError(err.errno, err.strerror, str(path)) from None
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; results are not

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 import aesweep
-from aesweep import lease
+from aesweep import lease, tunefiles
 from aesweep.config import ConfigError, TrialConfig
 from aesweep.fingerprint import baseline_fingerprint
 from aesweep.jsonio import read_json_settled, write_json_atomic
@@ -173,7 +173,7 @@ def _trial_rows(exp_dir: AnyPath, index: int, baseline: bool = False) -> list[di
                     except json.JSONDecodeError:
                         break  # a line being written
         last = reports[-1] if reports else {}
-        phase_file = trial_dir / PHASE_FILE
+        phase_file = trial_dir / PHASE_FILE  # (a worker's, written in place)
         rows.append(
             {
                 "trial_dir": trial_dir,
@@ -181,9 +181,7 @@ def _trial_rows(exp_dir: AnyPath, index: int, baseline: bool = False) -> list[di
                 "params": params,
                 "last": last,
                 "reports": len(reports),
-                "phase": json.loads(phase_file.read_text())["phase"]
-                if phase_file.exists()
-                else None,
+                "phase": (read_json_settled(phase_file) or {}).get("phase"),
                 "samples": [
                     Sample(
                         int(r.get("episodes", r.get("baseline_episodes", 0))),
@@ -202,7 +200,10 @@ def final_result(exp_dir: AnyPath, trial: dict[str, Any]) -> dict[str, Any] | No
     folder = scenario_folder(exp_dir, trial["scenario"])
     dirs = [p for p in folder.glob(f"*_{trial['trial_id']}_*") if p.is_dir()]
     files = sorted((f for d in dirs for f in d.glob(f"checkpoint_*/{RESULT_FILE}")), key=str)
-    return dict(json.loads(files[-1].read_text())) if files else None
+    # None, not an earlier checkpoint's, when a kill cut the last one's copy short: the
+    # trial is then not finished, and runs on from its checkpoint.
+    result = read_json_settled(files[-1]) if files else None
+    return dict(result) if isinstance(result, dict) else None
 
 
 def trial_progress(row: dict[str, Any], status: str, config: dict[str, Any]) -> dict[str, Any]:
@@ -248,10 +249,9 @@ def _trial_states(exp_dir: AnyPath, index: int) -> dict[str, dict[str, Any]]:
 def trial_states(folder: AnyPath) -> dict[str, dict[str, Any]]:
     """trial_id -> {status, error, failures} from a Tune experiment's state file."""
     states: dict[str, dict[str, Any]] = {}
-    candidates: list[AnyPath] = sorted(folder.glob("experiment_state-*.json"), key=str)
-    if not candidates:
+    data = tunefiles.experiment_state(folder)
+    if data is None:
         return states
-    data = json.loads(candidates[-1].read_text())
     for entry in data.get("trial_data", []):
         # Each entry: [trial metadata JSON (id, status, ...), runtime JSON (errors, ...)].
         try:

@@ -23,15 +23,17 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TextIO
 
 import optuna
+import pyarrow.fs
 import ray
 from ray import tune
 from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 from ray.tune.search import ConcurrencyLimiter, Searcher
 
-from aesweep import confirm, failpoints, tracking
+from aesweep import confirm, failpoints, tracking, tunefiles
 from aesweep.fingerprint import code_fingerprint, kernel_digests, same_code
 from aesweep.jsonio import write_json_atomic, write_yaml_atomic
 from aesweep.results import (
@@ -195,9 +197,41 @@ def _make_tuner_parts(
         checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
         failure_config=tune.FailureConfig(max_failures=spec.max_failures),
         verbose=1,
-        callbacks=tracker_callbacks(spec, exp_dir),
+        callbacks=[KeepTuneStateWhole(), *tracker_callbacks(spec, exp_dir)],
     )
     return trainable, tune_config, run_config
+
+
+class KeepTuneStateWhole(tune.Callback):
+    """Keep Tune's last save whole in the experiment folder (:func:`aesweep.tunefiles.keep`),
+    so that a driver killed while Tune copies its state there can still be resumed."""
+
+    def __init__(self) -> None:
+        self.last: Any = None
+        self.warned = False
+
+    def on_step_end(self, iteration: int, trials: list[Any], **info: Any) -> None:
+        # After Tune's save in the same step, on the thread that saves: its staging
+        # folder is whole. The folder is read from Tune's storage, not kept in the
+        # callback, which Tune pickles with the experiment and restores elsewhere.
+        if not trials:
+            return
+        storage = trials[0].storage
+        if not isinstance(storage.storage_filesystem, pyarrow.fs.LocalFileSystem):
+            return  # (an object store's uploads are whole or absent)
+        try:
+            self.last = tunefiles.keep(
+                Path(storage.experiment_driver_staging_path),
+                Path(storage.experiment_fs_path),
+                self.last,
+            )
+        except OSError as err:  # (a full disk): Tune's own save only logs it, as here
+            if not self.warned:
+                print(f"aesweep: warning: could not keep Tune's saved state: {err}")
+                self.warned = True
+
+    def on_experiment_end(self, trials: list[Any], **info: Any) -> None:
+        self.on_step_end(0, trials)  # Tune's last save comes after its last step
 
 
 class _TellMLflow(tune.Callback):
@@ -290,7 +324,12 @@ def fit(
     The one path for the search's scenarios and the race's rounds alike.
     """
     for restores in range(MAX_RESTORES + 1):
-        if (folder / "tuner.pkl").exists():
+        try:  # (a driver killed while Tune copied its state there)
+            for mended in tunefiles.mend(folder):
+                say(mended)
+        except tunefiles.TuneStateError as err:
+            raise SweepError(str(err)) from None
+        if (folder / tunefiles.TUNER_FILE).exists():
             storage = tune_storage(folder)
             tuner = tune.Tuner.restore(
                 storage["storage_path"],
@@ -890,6 +929,7 @@ def _fit_runs(
                 checkpoint_config=tune.CheckpointConfig(num_to_keep=2),
                 failure_config=tune.FailureConfig(max_failures=spec.max_failures),
                 verbose=1,
+                callbacks=[KeepTuneStateWhole()],
             ),
         )
 

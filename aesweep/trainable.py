@@ -371,7 +371,10 @@ class _TrialStorage:
             if info.path.endswith(f"/{RESULT_FILE}") and "/checkpoint_" in info.path
         )
         text = self.read(names[-1]) if names else None
-        return json.loads(text) if text else None
+        try:  # (its copy cut short by a kill: not finished, it runs on from a checkpoint)
+            return json.loads(text) if text else None
+        except ValueError:
+            return None
 
     def finished_sibling(self, key: str) -> tuple[str, dict[str, Any]] | None:
         """(trial id, final result) of a finished trial of this experiment with ``key``."""

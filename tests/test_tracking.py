@@ -138,6 +138,12 @@ def test_a_killed_sweep_tells_mlflow_each_trial_once(cluster: LocalCluster, tmp_
         failpoints.wait_held(points, "mid-episode", lambda: driver.poll() is None, after_one)
         driver.send_signal(signal.SIGKILL)
         driver.wait(timeout=60)
+        # What a kill during Tune's copy of its state leaves (CI, 2026-12-21): an empty
+        # experiment state, here with the searcher's cut in half too.
+        (state,) = exp.glob("experiment_state-*.json")
+        state.write_bytes(b"")
+        (searcher,) = exp.glob("searcher-state-*.pkl")
+        searcher.write_bytes(searcher.read_bytes()[: searcher.stat().st_size // 2])
         resume = [sys.executable, "-m", "aesweep.cli", "resume", "res/tracked"]
         done = subprocess.run(
             [*resume, "--address", cluster.address],
@@ -148,6 +154,7 @@ def test_a_killed_sweep_tells_mlflow_each_trial_once(cluster: LocalCluster, tmp_
             timeout=HANG_S,
         )
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        assert "resuming from its last whole save" in done.stdout + done.stderr
         summary = json.loads((tmp_path / "res" / "tracked" / "summary.json").read_text())
         name = urllib.request.urlopen(
             f"{server.url}/api/2.0/mlflow/experiments/get-by-name?experiment_name=tracked-test",
