@@ -1,4 +1,5 @@
-"""The CLI as a user runs it: a real subprocess, real files, exit codes."""
+"""The CLI as a user runs it: a real subprocess, real files, exit codes (refusals that
+end before any work: ``main`` in this process, :mod:`tests.cli_in_process`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+from tests.cli_in_process import run_main
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -63,7 +66,7 @@ def test_trial_end_to_end_with_baseline(tmp_path: Path) -> None:
 def test_bad_config_exits_2_with_one_line(tmp_path: Path, text: str, message: str) -> None:
     (tmp_path / "bad.yaml").write_text(text)
     for command in (["trial", "bad.yaml", "--out", "out"], ["validate", "bad.yaml"]):
-        proc = aesweep(*command, cwd=tmp_path)
+        proc = run_main(*command, cwd=tmp_path)
         assert proc.returncode == 2
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], proc.stderr
@@ -73,14 +76,14 @@ def test_bad_config_exits_2_with_one_line(tmp_path: Path, text: str, message: st
 
 def test_bad_override_names_the_flag(tmp_path: Path) -> None:
     (tmp_path / "t.yaml").write_text(TINY)
-    proc = aesweep("trial", "t.yaml", "--out", "out", "--seeds", "0", cwd=tmp_path)
+    proc = run_main("trial", "t.yaml", "--out", "out", "--seeds", "0", cwd=tmp_path)
     assert proc.returncode == 2 and "--seeds: must be >= 1, got 0" in proc.stderr
     assert not (tmp_path / "out").exists()
 
 
 def test_validate_prints_the_resolved_config(tmp_path: Path) -> None:
     (tmp_path / "t.yaml").write_text(TINY)
-    proc = aesweep("validate", "t.yaml", cwd=tmp_path)
+    proc = run_main("validate", "t.yaml", cwd=tmp_path)
     assert proc.returncode == 0
     assert "latent_dim: 2" in proc.stdout and "hidden_dim: 64" in proc.stdout
 
@@ -108,7 +111,7 @@ def test_output_path_that_cannot_be_a_folder(tmp_path: Path) -> None:
 
 def test_trial_given_the_smoke_sweep_points_to_run(tmp_path: Path) -> None:
     smoke = REPO / "search_spaces" / "smoke.yaml"
-    proc = aesweep("trial", str(smoke), "--out", "out", cwd=tmp_path)
+    proc = run_main("trial", str(smoke), "--out", "out", cwd=tmp_path)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert proc.stderr.strip().splitlines() == [
         f"aesweep: error: {smoke}: a sweep spec (it has 'space'), not a trial config: "
@@ -128,7 +131,7 @@ def test_deep_nesting_exits_2_not_with_a_recursion_error(tmp_path: Path) -> None
 
 
 def test_missing_sweep_folder_is_named(tmp_path: Path) -> None:
-    proc = aesweep("status", "res/nothing", cwd=tmp_path)
+    proc = run_main("status", "res/nothing", cwd=tmp_path)
     assert proc.returncode == 2
     assert (
         proc.stderr.strip()
@@ -138,10 +141,10 @@ def test_missing_sweep_folder_is_named(tmp_path: Path) -> None:
 
 def test_override_that_breaks_another_rule_names_the_flag(tmp_path: Path) -> None:
     (tmp_path / "t.yaml").write_text(TINY)
-    proc = aesweep("trial", "t.yaml", "--out", "out", "--episodes", "1", cwd=tmp_path)
+    proc = run_main("trial", "t.yaml", "--out", "out", "--episodes", "1", cwd=tmp_path)
     assert proc.returncode == 2 and not (tmp_path / "out").exists()
     assert "with --episodes 1: metrics.window: must be <= budget.episodes (1), got 2" in proc.stderr
-    proc = aesweep("trial", "t.yaml", "--out", "out", "--seeds", "65", cwd=tmp_path)
+    proc = run_main("trial", "t.yaml", "--out", "out", "--seeds", "65", cwd=tmp_path)
     assert proc.returncode == 2 and "--seeds: must be <= 64, got 65" in proc.stderr
 
 

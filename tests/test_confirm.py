@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from aesweep.metrics import METRIC_NAMES
 from aesweep.results import SweepError, baseline_key, load_experiment_spec
 from aesweep.space import SweepSpec, load_sweep_spec
 from aesweep.store import location
+from tests.cli_in_process import run_main
 
 SPEC = """\
 name: racing
@@ -231,8 +231,7 @@ def write_sweep(tmp_path: Path, plan: dict[str, Any]) -> Path:
 
 
 def aesweep(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    cmd = [sys.executable, "-m", "aesweep.cli", *args]
-    return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=120)
+    return run_main(*args, cwd=cwd)  # (each call here is refused, or reads, before Ray)
 
 
 def test_a_race_under_other_code_is_refused_before_ray_starts(tmp_path: Path) -> None:
