@@ -16,7 +16,16 @@ from __future__ import annotations
 
 import torch
 
-from aesweep.nets import Layers, StackedAdam, backward_into, flush_denormals, forward_into
+from aesweep.nets import (
+    Layers,
+    StackedAdam,
+    backward_into,
+    flush_denormals,
+    forward_into,
+    grad_buffers,
+    layer_buffers,
+    q_turned,
+)
 
 
 class QLearner:
@@ -32,7 +41,10 @@ class QLearner:
         batch_size: int,
         gamma: float,
         tau: float,
+        turned: list[bool] | None = None,
     ) -> None:
+        """``turned``: which layers run turned (:func:`aesweep.nets.q_turned`'s rule by
+        default; the benchmarks pass all False to time the plain products beside it)."""
         self.online, self.target, self.adam = online, target, adam
         self.replay_flat = replay_flat  # (K · capacity, width): agent k's rows come k-th
         self.in_dim, self.gamma, self.tau = in_dim, gamma, tau
@@ -51,8 +63,10 @@ class QLearner:
         self.next_states = view[..., in_dim + 3 :]
 
         self.actions = torch.empty(k, b, 1, dtype=torch.long)
-        self.target_acts = [torch.empty(k, b, n) for n in widths]
-        self.acts = [torch.empty(k, b, n) for n in widths]  # online, after each ReLU
+        # The narrow output layer as (Wᵀxᵀ)ᵀ: MKL's fast path (aesweep.nets.TURN_BELOW).
+        self.turned = q_turned(online) if turned is None else turned
+        self.target_acts = layer_buffers(k, b, widths, self.turned)
+        self.acts = layer_buffers(k, b, widths, self.turned)  # online, after each ReLU
         self.q_next = torch.empty(k, b)
         self.y = torch.empty(k, b)
         self.q = torch.empty(k, b, 1)
@@ -61,8 +75,9 @@ class QLearner:
         self.td = torch.empty(k)
         self.d_diff = torch.empty(k, b)
         self.d_scale = torch.empty(k, 1)
-        self.d_acts = [torch.empty(k, b, n) for n in widths]
-        self.grads = [torch.empty_like(t) for t in online]
+        self.d_acts = layer_buffers(k, b, widths, self.turned)  # laid out as self.acts,
+        self.d_acts[-1] = torch.empty(k, b, widths[-1])  # but d_q as gather's backward
+        self.grads = grad_buffers(online, self.turned)
 
     def step(self, rows: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
         """Learn from replay rows ``rows`` (K, B) of ``replay_flat``; return the TD loss (K,).
@@ -81,14 +96,14 @@ class QLearner:
         self.actions.copy_(self.action_col)  # float → long truncates, as .long() does
 
         # The bootstrap target, from the target network.
-        x = forward_into(self.target, self.next_states, self.target_acts, self.relu)
+        x = forward_into(self.target, self.next_states, self.target_acts, self.relu, self.turned)
         torch.amax(x, -1, out=self.q_next)
         # Bootstrap unless the episode *terminated*; a time-limit truncation bootstraps.
         self.y.copy_(self.terminated).neg_().add_(1.0)  # 1 − t, exactly
         self.y.mul_(self.gamma).mul_(self.q_next).add_(self.rewards)
 
         # Online forward, keeping each layer's output for the backward pass.
-        q_all = forward_into(self.online, self.states, self.acts, self.relu)
+        q_all = forward_into(self.online, self.states, self.acts, self.relu, self.turned)
         torch.gather(q_all, -1, self.actions, out=self.q)
         torch.sub(self.q.squeeze(-1), self.y, out=self.diff)
         torch.pow(self.diff, 2, out=self.sq)
@@ -103,7 +118,16 @@ class QLearner:
         torch.mul(self.diff, 2.0, out=self.d_diff).mul_(self.d_scale)
         d_q = self.d_acts[-1]
         d_q.zero_().scatter_(-1, self.actions, self.d_diff.unsqueeze(-1))
-        backward_into(self.online, self.states, self.acts, self.relu, d_q, self.grads, self.d_acts)
+        backward_into(
+            self.online,
+            self.states,
+            self.acts,
+            self.relu,
+            d_q,
+            self.grads,
+            self.d_acts,
+            self.turned,
+        )
 
         self.adam.apply(self.grads, active)
         torch._foreach_lerp_(self.target, self.online, self.tau)

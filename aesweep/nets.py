@@ -61,11 +61,15 @@ class StackedMLP:
         return [t.requires_grad_(requires_grad) for t in layers]
 
     @staticmethod
-    def forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
-        """x: (K, B, in) -> (K, B, out)."""
+    def forward(layers: Layers, x: torch.Tensor, turned: list[bool] | None = None) -> torch.Tensor:
+        """x: (K, B, in) -> (K, B, out); ``turned[i]``: layer i computed as (Wᵀxᵀ)ᵀ."""
         n = len(layers) // 2
         for i in range(n):
-            x = torch.baddbmm(layers[2 * i + 1], x, layers[2 * i])
+            b, w = layers[2 * i + 1], layers[2 * i]
+            if turned and turned[i]:
+                x = torch.baddbmm(b.mT, w.mT, x.mT).mT
+            else:
+                x = torch.baddbmm(b, x, w)
             if i < n - 1:
                 x = torch.relu(x)
         return x
@@ -101,15 +105,60 @@ class StackedMLP:
 
 _threshold_backward = torch.ops.aten.threshold_backward.grad_input
 
+# MKL's batched GEMM takes a slow path when a layer's output is narrow: at K 16, batch
+# 64, (K,64,64)@(K,64,4) ran at 2.4 GMAC/s, the same product as (Wᵀxᵀ)ᵀ at 12.5, and the
+# weight gradient alike (benchmarks/learn_step.py; docs/benchmarks.md). So the Q-network's
+# layers narrower than this are computed turned (:func:`q_turned`). The rule is fixed here,
+# not measured per host: every host runs the same kernels on the same layouts, and the
+# numerics fingerprint says whether their bits agree.
+TURN_BELOW = 16
 
-def forward_into(layers: Layers, x: torch.Tensor, outs: Layers, relu: list[bool]) -> torch.Tensor:
+
+def q_turned(layers: Layers) -> list[bool]:
+    """Which of a Q-network's layers are computed turned: those narrower than TURN_BELOW."""
+    return [w.shape[2] < TURN_BELOW for w in layers[0::2]]
+
+
+def layer_buffers(k: int, b: int, widths: list[int], turned: list[bool]) -> Layers:
+    """(K, B, width) buffers, one per layer; a turned layer's is a view of (K, width, B)
+    storage, so that the turned product writes it in place."""
+    return [
+        torch.empty(k, w, b).mT if t else torch.empty(k, b, w)
+        for w, t in zip(widths, turned, strict=True)
+    ]
+
+
+def grad_buffers(layers: Layers, turned: list[bool]) -> Layers:
+    """Gradient buffers, one per parameter; a turned layer's weight gradient is a view of
+    (K, out, in) storage, where autograd's product for it lands (written to a transposed
+    view instead, the BLAS would be called the other way round, with other bits)."""
+    out = []
+    for i, t in enumerate(layers):
+        w_turned = i % 2 == 0 and turned[i // 2]
+        out.append(torch.empty(t.mT.shape).mT if w_turned else torch.empty_like(t))
+    return out
+
+
+def forward_into(
+    layers: Layers,
+    x: torch.Tensor,
+    outs: Layers,
+    relu: list[bool],
+    turned: list[bool] | None = None,
+) -> torch.Tensor:
     """StackedMLP.forward into preallocated ``outs`` (one per layer), keeping every output.
 
     ``relu[i]``: whether layer i's output goes through a ReLU (in place). Chained
     networks (an encoder then a decoder) are one list with ``relu`` False at the seam.
+    ``turned[i]``: layer i computed as (Wᵀxᵀ)ᵀ, into an ``outs[i]`` from
+    :func:`layer_buffers`.
     """
     for i, out in enumerate(outs):
-        torch.baddbmm(layers[2 * i + 1], x, layers[2 * i], out=out)
+        b, w = layers[2 * i + 1], layers[2 * i]
+        if turned and turned[i]:
+            torch.baddbmm(b.mT, w.mT, x.mT, out=out.mT)
+        else:
+            torch.baddbmm(b, x, w, out=out)
         if relu[i]:
             out.relu_()
         x = out
@@ -124,18 +173,28 @@ def backward_into(
     d_last: torch.Tensor,
     grads: Layers,
     d_outs: Layers,
+    turned: list[bool] | None = None,
 ) -> None:
     """The backward pass of :func:`forward_into`, as autograd computes it, into buffers.
 
     ``d_last``: the loss's gradient at the last layer's output (before any ReLU there).
     Writes each parameter's gradient into ``grads`` and uses ``d_outs`` (one per hidden
-    layer, the shape of ``outs[i]``) as scratch; the gradient at ``x`` is not computed.
+    layer, laid out as ``outs[i]``: :func:`layer_buffers`) as scratch; the gradient at
+    ``x`` is not computed. A turned layer's weight gradient is autograd's product for
+    (Wᵀxᵀ)ᵀ, into :func:`grad_buffers`' layout (a BLAS picks its kernel by layout). Its
+    input gradient is the plain product, which gives autograd's bits for it: at an inner
+    dimension of 4 both orders sum alike (``tests/test_learner.py`` checks, bit for bit),
+    and the turned order's result, transposed, would cost a slow ReLU backward.
     """
     d_out = d_last
     for i in reversed(range(len(outs))):
         inputs = x if i == 0 else outs[i - 1]
-        torch.bmm(inputs.transpose(1, 2), d_out, out=grads[2 * i])
-        torch.sum(d_out, 1, keepdim=True, out=grads[2 * i + 1])
+        if turned and turned[i]:
+            torch.bmm(d_out.mT, inputs, out=grads[2 * i].mT)
+            torch.sum(d_out.mT, 2, keepdim=True, out=grads[2 * i + 1].mT)
+        else:
+            torch.bmm(inputs.transpose(1, 2), d_out, out=grads[2 * i])
+            torch.sum(d_out, 1, keepdim=True, out=grads[2 * i + 1])
         if i == 0:
             break
         d_in = d_outs[i - 1]

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from aesweep.learner import QLearner
-from aesweep.nets import StackedAdam, StackedMLP, detached, soft_update
+from aesweep.nets import StackedAdam, StackedMLP, detached, q_turned, soft_update
 
 
 def autograd_step(
@@ -23,9 +23,9 @@ def autograd_step(
     batch = replay_flat.index_select(0, rows.view(-1)).view(k, b, -1)
     a_col, r_col, term_col, next_col = in_dim, in_dim + 1, in_dim + 2, in_dim + 3
     with torch.no_grad():
-        q_next = StackedMLP.forward(target, batch[..., next_col:]).amax(-1)
+        q_next = StackedMLP.forward(target, batch[..., next_col:], q_turned(target)).amax(-1)
         y = batch[..., r_col] + gamma * (1.0 - batch[..., term_col]) * q_next
-    q_all = StackedMLP.forward(online, batch[..., :in_dim])
+    q_all = StackedMLP.forward(online, batch[..., :in_dim], q_turned(online))
     q = q_all.gather(-1, batch[..., a_col : a_col + 1].long()).squeeze(-1)
     td = (q - y).pow(2).mean(-1)
     loss = td.sum() if active is None else (td * active).sum()
