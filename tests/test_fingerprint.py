@@ -225,3 +225,32 @@ def test_the_code_a_result_was_computed_with() -> None:
     assert code["cpu_capability"] == cpu_capability()
     assert code["numerics"] == baseline_fingerprint()["numerics"] == numerics()
     assert "envpool" in code_fingerprint("envpool")["libraries"]  # type: ignore[operator]
+
+
+@pytest.mark.slow
+def test_native_and_avx2_kernels_give_every_per_seed_number_alike(tmp_path: Path) -> None:
+    """#29 item 4: the code's numbers are the same natively and under
+    ``ATEN_CPU_CAPABILITY=avx2``: an AE trial with its paired baseline, 2 seeds × 100
+    episodes, run under each, every per-seed number of both arms compared. (On an AVX2
+    host native is AVX2 and this shows only that two processes agree; on an AVX-512 host
+    it is the claim itself.)"""
+    (tmp_path / "t.yaml").write_text(
+        "seeds: 2\nbudget: {episodes: 100}\n"
+        "ae: {latent_dim: 4, max_steps: 400, dataset_size: 2000, validation_size: 200}\n"
+    )
+    results, capabilities = {}, {}
+    for run in ("native", "avx2"):
+        env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
+        if run != "native":
+            env["ATEN_CPU_CAPABILITY"] = run
+        cmd = [sys.executable, "-m", "aesweep.cli", "trial", "t.yaml", "--out", run, "--baseline"]
+        proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        results[run] = json.loads((tmp_path / run / "result.json").read_text())
+        capabilities[run] = results[run]["code"]["cpu_capability"]
+    assert capabilities["avx2"] == "AVX2", capabilities  # the setting took
+    native, avx2 = results["native"], results["avx2"]
+    assert native["seeds"] == avx2["seeds"]
+    assert native["per_seed"] == avx2["per_seed"]  # the AE arm: returns, steps, metrics
+    assert native["baseline"]["per_seed"] == avx2["baseline"]["per_seed"]
+    assert native["code"]["numerics"] == avx2["code"]["numerics"]
