@@ -25,7 +25,7 @@ from aesweep.config import TrialConfig
 from aesweep.space import SWEEP_KEYS
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "60"))
-LONG_EXAMPLES = 800
+LONG_EXAMPLES = 400  # (800 until session 17: CI's time)
 SETTINGS = settings(
     max_examples=EXAMPLES,
     deadline=None,

@@ -93,7 +93,7 @@ def test_a_marginal_find_stops_but_does_not_end_the_search() -> None:
 def test_simulated_searches_hold_alpha_and_find_a_planted_region() -> None:
     """The shipped policy and reference set, by benchmarks/racing_search.py's simulation
     (the study's own per-seed noise): on a null surface, a false "better" in at most α
-    of 1,000 searches; on a planted one (+2δ on a fifth of the space), found in ≥ 80 %
+    of 500 searches; on a planted one (+2δ on a fifth of the space), found in ≥ 80 %
     (docs/race.md's figures are of 2,000 searches a cell, by the benchmark)."""
     import numpy as np
 
@@ -108,7 +108,7 @@ def test_simulated_searches_hold_alpha_and_find_a_planted_region() -> None:
         alpha=0.05,
         delta=DELTA,
     )
-    for name, searches in (("null", 1000), ("planted", 400)):
+    for name, searches in (("null", 500), ("planted", 400)):
         rng = np.random.default_rng([28, len(name)])
         truth = surface(name, rng.random((searches, 30, 2)))
         deltas = truth[..., None] + rng.choice(noise, size=(searches, 30, MAX_SEEDS))

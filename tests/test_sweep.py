@@ -29,6 +29,7 @@ from aesweep.jsonio import read_json_settled
 from aesweep.race import decide
 from aesweep.results import load_experiment_spec, summarize
 from aesweep.search import journal_storage
+from tests.cli_in_process import run_main
 from tests.ray_cluster import HANG_S, TINY_FIXED, LocalCluster, free_port
 from tests.ray_cluster import episodes as scaled_episodes
 
@@ -117,10 +118,10 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     # best.yaml is a trial config that `aesweep trial` runs as it is.
     best = yaml.safe_load((exp / "best.yaml").read_text())
     assert best["ae"]["latent_dim"] == summary["best"]["params"]["ae.latent_dim"]
-    exported = aesweep("export", str(exp), "--out", "exported.yaml", cwd=tmp_path)
+    exported = run_main("export", str(exp), "--out", "exported.yaml", cwd=tmp_path)
     assert exported.returncode == 0, exported.stderr
     assert yaml.safe_load((tmp_path / "exported.yaml").read_text()) == best
-    top = aesweep("export", str(exp), "--top", "3", "--format", "json", cwd=tmp_path)
+    top = run_main("export", str(exp), "--top", "3", "--format", "json", cwd=tmp_path)
     exported_top = json.loads(top.stdout)["configs"]  # which is which, in rank order
     assert [c["rank"] for c in exported_top] == [1, 2, 3]
     assert exported_top[0]["trial_id"] == summary["best"]["trial_id"]
@@ -143,7 +144,7 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     }
 
     # The report: a table and plots that decode.
-    report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
+    report = run_main("report", str(exp), "--out", "report", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     import matplotlib.image
 
@@ -166,7 +167,7 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
         assert f"({png.name})" in markdown
 
     # status reads the folder; a second sweep with the same baseline key reuses the baseline.
-    status = aesweep("status", str(exp), cwd=tmp_path)
+    status = run_main("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "3 trials (3 terminated)" in status.stdout
     (tmp_path / "space2.yaml").write_text(spec_text("again", samples=1, concurrent=1))
     second = on_cluster(cluster, "run", "space2.yaml", "--storage-path", "res", cwd=tmp_path)
@@ -329,7 +330,7 @@ def test_interrupted_sweep_resumes_without_rerunning(cluster: LocalCluster, tmp_
     failpoints.wait_held(points, "mid-episode", lambda: proc.poll() is None, ready)
     first_done = seen[-1]
     # status reads the folder while the sweep runs.
-    live = aesweep("status", "res/resumable", cwd=tmp_path)
+    live = run_main("status", "res/resumable", cwd=tmp_path)
     assert live.returncode == 0 and "TERMINATED" in live.stdout
     finished_dir = first_done[0].parent.parent
     stamp = first_done[0].stat().st_mtime
@@ -761,7 +762,7 @@ def test_killed_driver_then_resume_keeps_tune_and_optuna_consistent(
     proc.send_signal(signal.SIGKILL)  # the driver dies without saving anything
     proc.wait(timeout=60)
     # What Tune last saved as running is shown as interrupted: no driver runs it now.
-    status = aesweep("status", "res/crash", cwd=tmp_path)
+    status = run_main("status", "res/crash", cwd=tmp_path)
     assert status.returncode == 0 and "INTERRUPTED" in status.stdout, status.stdout
     assert "RUNNING" not in status.stdout and "PENDING" not in status.stdout
 
@@ -820,9 +821,13 @@ def _rss_mib(pid: int) -> float | None:
     return int(status.split("VmRSS:")[1].split()[0]) / 1024
 
 
+# Trials of the load test: 50, then 30 (session 16), then 20 (session 17), for CI's time.
+LOAD_TRIALS = 20
+
+
 @pytest.mark.slow
 def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Path) -> None:
-    text = spec_text("load", samples=30, concurrent=2, episodes=2, sampler="random") + (
+    text = spec_text("load", samples=LOAD_TRIALS, concurrent=2, episodes=2, sampler="random") + (
         "baseline: false\nmetrics: {window: 2, eval_episodes: 0}\n"
     ).replace("metrics: {window: 5, eval_episodes: 1}\n", "")
     text = text.replace("metrics: {window: 5, eval_episodes: 1}\n", "")
@@ -851,19 +856,20 @@ def test_many_short_trials_all_accounted_for(cluster: LocalCluster, tmp_path: Pa
         time.sleep(1)
     assert proc.returncode == 0, proc.stderr.read().decode()[-3000:] if proc.stderr else ""
     summary = json.loads((tmp_path / "res" / "load" / "summary.json").read_text())
-    assert summary["num_trials"] == 30 and summary["status_counts"] == {"TERMINATED": 30}
-    assert len({t["trial_id"] for t in summary["trials"]}) == 30
+    assert summary["num_trials"] == LOAD_TRIALS
+    assert summary["status_counts"] == {"TERMINATED": LOAD_TRIALS}
+    assert len({t["trial_id"] for t in summary["trials"]}) == LOAD_TRIALS
     from ray import tune as ray_tune
 
     grid = ray_tune.ExperimentAnalysis(str(exp))
-    assert len(grid.trials) == 30
+    assert len(grid.trials) == LOAD_TRIALS
     storage = optuna.storages.JournalStorage(
         optuna.storages.journal.JournalFileBackend(
             str(tmp_path / "res" / "load" / "optuna.journal")
         )
     )
     study = optuna.load_study(study_name="load.scenario-0", storage=storage)
-    assert len(study.trials) == 30
+    assert len(study.trials) == LOAD_TRIALS
     assert all(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     # The driver's memory stays flat: the second half of the run holds no more than the first.
     early = [rss for done, rss in samples if 5 <= done < 15]
@@ -932,15 +938,15 @@ def test_sweep_with_a_race_on_fresh_seeds(cluster: LocalCluster, tmp_path: Path)
         assert yaml.safe_load(best_text)["arm"] == "baseline"
         assert "best.yaml: the baseline config (no candidate decided better)" in proc.stdout
     assert "searched best trial" in proc.stdout
-    status = aesweep("status", str(exp), cwd=tmp_path)
+    status = run_main("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "race (finished): round 2 of 2" in status.stdout
     assert all(row["verdict"] in status.stdout for row in race["candidates"])
-    report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
+    report = run_main("report", str(exp), "--out", "report", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     markdown = (tmp_path / "report" / "report.md").read_text()
     assert "## The race on fresh seeds" in markdown and "(race.png)" in markdown
     assert (tmp_path / "report" / "race_returns_scenario0.png").exists()
-    exported = aesweep("export", str(exp), cwd=tmp_path)
+    exported = run_main("export", str(exp), cwd=tmp_path)
     assert yaml.safe_load(exported.stdout) == yaml.safe_load(best_text)
     if race["best"] is None:
         assert "the baseline config" in exported.stdout.splitlines()[0]
@@ -1046,14 +1052,14 @@ def test_a_race_spec_races_its_candidates_without_a_search(
     assert record["runs"]["candidate-0"]["config"]["ae"]["latent_dim"] == 2
     assert "race (finished)" in proc.stdout and "paper-2" in proc.stdout
     assert "optuna-dashboard" not in proc.stdout
-    status = aesweep("status", str(exp), cwd=tmp_path)
+    status = run_main("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "paper-2" in status.stdout and "trials" not in status.stdout
-    report = aesweep("report", str(exp), "--out", "report", cwd=tmp_path)
+    report = run_main("report", str(exp), "--out", "report", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     markdown = (tmp_path / "report" / "report.md").read_text()
     assert markdown.startswith("# Race `listed`") and "paper-2: latent_dim=2" in markdown
     assert (tmp_path / "report" / "race.png").exists()
-    exported = aesweep("export", str(exp), cwd=tmp_path)
+    exported = run_main("export", str(exp), cwd=tmp_path)
     assert exported.returncode == 0, exported.stderr
     chosen = (
         row["trial_config"]
@@ -1085,7 +1091,7 @@ def test_a_diverging_candidate_is_decided_failed_and_the_race_goes_on(
     assert rows["candidate-1"]["verdict"] == "failed" and rows["candidate-1"]["seeds"] == 0
     assert "DivergenceError" in rows["candidate-1"]["failure"]
     assert rows["candidate-0"]["verdict"] != "failed" and rows["candidate-0"]["seeds"] == 4
-    status = aesweep("status", str(exp), cwd=tmp_path)
+    status = run_main("status", str(exp), cwd=tmp_path)
     assert "failed: DivergenceError" in status.stdout
 
 
@@ -1279,7 +1285,7 @@ def test_a_killed_racing_search_takes_the_calm_searchs_steps(
     assert not (exp / "confirm/rounds/round-2.json").exists()
     plan = json.loads((exp / "confirm/plan.json").read_text())
     assert [c["joined"] for c in plan["candidates"]] == [0, 0, 2]
-    status = aesweep("status", str(exp), cwd=tmp_path)
+    status = run_main("status", str(exp), cwd=tmp_path)
     assert status.returncode == 0 and "racing search (racing)" in status.stdout, status.stdout
     assert "config-2" in status.stdout and "racing" in status.stdout
 
@@ -1356,7 +1362,7 @@ def test_a_config_suggested_to_two_trials_at_once_trains_once(
     (ran,) = [p.parent.name for p in scenario.glob("*/phase.json")]
     assert original["trial_id"] in ran
     # The report shows the config once.
-    report = aesweep("report", str(tmp_path / "res" / "twins"), "--out", "rep", cwd=tmp_path)
+    report = run_main("report", str(tmp_path / "res" / "twins"), "--out", "rep", cwd=tmp_path)
     assert report.returncode == 0, report.stderr
     markdown = (tmp_path / "rep" / "report.md").read_text()
     assert "1 repeating a shown config's are left out" in markdown

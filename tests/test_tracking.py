@@ -154,7 +154,7 @@ def test_a_killed_sweep_tells_mlflow_each_trial_once(cluster: LocalCluster, tmp_
             timeout=HANG_S,
         )
         assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-        assert "resuming from its last whole save" in done.stdout + done.stderr
+        assert "Tune's saved state is not its last whole save" in done.stdout, done.stdout[:3000]
         summary = json.loads((tmp_path / "res" / "tracked" / "summary.json").read_text())
         name = urllib.request.urlopen(
             f"{server.url}/api/2.0/mlflow/experiments/get-by-name?experiment_name=tracked-test",
