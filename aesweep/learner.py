@@ -22,7 +22,6 @@ from aesweep.nets import (
     backward_into,
     flush_denormals,
     forward_into,
-    grad_buffers,
     layer_buffers,
     q_turned,
 )
@@ -77,7 +76,7 @@ class QLearner:
         self.d_scale = torch.empty(k, 1)
         self.d_acts = layer_buffers(k, b, widths, self.turned)  # laid out as self.acts,
         self.d_acts[-1] = torch.empty(k, b, widths[-1])  # but d_q as gather's backward
-        self.grads = grad_buffers(online, self.turned)
+        self.grads = [torch.empty_like(t) for t in online]
 
     def step(self, rows: torch.Tensor, active: torch.Tensor | None = None) -> torch.Tensor:
         """Learn from replay rows ``rows`` (K, B) of ``replay_flat``; return the TD loss (K,).

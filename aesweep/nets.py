@@ -128,17 +128,6 @@ def layer_buffers(k: int, b: int, widths: list[int], turned: list[bool]) -> Laye
     ]
 
 
-def grad_buffers(layers: Layers, turned: list[bool]) -> Layers:
-    """Gradient buffers, one per parameter; a turned layer's weight gradient is a view of
-    (K, out, in) storage, where autograd's product for it lands (written to a transposed
-    view instead, the BLAS would be called the other way round, with other bits)."""
-    out = []
-    for i, t in enumerate(layers):
-        w_turned = i % 2 == 0 and turned[i // 2]
-        out.append(torch.empty(t.mT.shape).mT if w_turned else torch.empty_like(t))
-    return out
-
-
 def forward_into(
     layers: Layers,
     x: torch.Tensor,
@@ -181,16 +170,19 @@ def backward_into(
     Writes each parameter's gradient into ``grads`` and uses ``d_outs`` (one per hidden
     layer, laid out as ``outs[i]``: :func:`layer_buffers`) as scratch; the gradient at
     ``x`` is not computed. A turned layer's weight gradient is autograd's product for
-    (Wᵀxᵀ)ᵀ, into :func:`grad_buffers`' layout (a BLAS picks its kernel by layout). Its
-    input gradient is the plain product, which gives autograd's bits for it: at an inner
-    dimension of 4 both orders sum alike (``tests/test_learner.py`` checks, bit for bit),
-    and the turned order's result, transposed, would cost a slow ReLU backward.
+    (Wᵀxᵀ)ᵀ (a BLAS picks its kernel by layout), copied into ``grads`` laid out as the
+    weight. Its input gradient is the plain product, which gives autograd's bits for it
+    here (``tests/test_learner.py`` checks, bit for bit); the turned order's result,
+    transposed, would cost a ReLU backward across layouts (229 µs instead of 25).
     """
     d_out = d_last
     for i in reversed(range(len(outs))):
         inputs = x if i == 0 else outs[i - 1]
         if turned and turned[i]:
-            torch.bmm(d_out.mT, inputs, out=grads[2 * i].mT)
+            # Autograd's product for (Wᵀxᵀ)ᵀ lands as (K, out, in); the gradient buffer
+            # stays laid out as W, because the fused Adam walks raw storage and would
+            # pair a transposed gradient's elements with the wrong weights.
+            grads[2 * i].copy_(torch.bmm(d_out.mT, inputs).mT)
             torch.sum(d_out.mT, 2, keepdim=True, out=grads[2 * i + 1].mT)
         else:
             torch.bmm(inputs.transpose(1, 2), d_out, out=grads[2 * i])
@@ -265,6 +257,12 @@ class StackedAdam:
         if active is not None:
             frozen = ~active
             kept = [t.detach()[frozen].clone() for t in self.layers]
+        # The fused kernel walks raw storage: a gradient laid out otherwise than its
+        # parameter (autograd's of a transposed view) would update the wrong elements.
+        grads = [
+            g if g.stride() == t.stride() else g.contiguous()
+            for g, t in zip(grads, self.layers, strict=True)
+        ]
         with torch.no_grad():
             self.step_count += 1
             torch._fused_adam_(

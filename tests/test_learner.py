@@ -105,3 +105,40 @@ def test_the_step_learns_a_known_target() -> None:
     q = StackedMLP.forward(online, replay[:, :1, :in_dim])[..., 2]
     torch.testing.assert_close(q, torch.ones(k, 1), atol=1e-3, rtol=0)
     assert float(td.max()) < 1e-5
+
+
+@pytest.mark.parametrize("in_dim", [8, 20])
+def test_the_turned_step_is_the_plain_dqn_update_with_torch_adam(in_dim: int) -> None:
+    """The bit-for-bit test above compares with autograd of the *turned* forward, through
+    the same StackedAdam: a fault they share would pass it (one did: the turned weight's
+    gradient reached the fused Adam transposed, and it updated the wrong elements). So
+    here the reference is the plain forward, autograd and torch.optim.Adam, at the
+    production shapes; the turned products differ only in the last bits."""
+    k, capacity, n_actions, batch_size, gamma, tau, lr = 4, 300, 4, 64, 0.99, 1e-3, 5e-4
+    net = StackedMLP((in_dim, 64, 64, n_actions))
+    ours = net.init([torch.Generator().manual_seed(s) for s in range(k)])
+    assert any(q_turned(ours))  # the output layer is turned
+    theirs = [t.clone().requires_grad_(True) for t in ours]
+    ours_target, theirs_target = detached(ours), detached(ours)
+    replay = make_replay(k, capacity, in_dim, n_actions, seed=3)
+    learner = QLearner(
+        ours, ours_target, StackedAdam(ours, lr), replay, in_dim, batch_size, gamma, tau
+    )
+    adam = torch.optim.Adam(theirs, lr=lr, foreach=False)
+    gen = torch.Generator().manual_seed(4)
+    offsets = (torch.arange(k) * capacity).unsqueeze(1)
+    for _ in range(3):
+        rows = torch.randint(0, capacity, (k, batch_size), generator=gen) + offsets
+        learner.step(rows)
+        batch = replay.index_select(0, rows.view(-1)).view(k, batch_size, -1)
+        with torch.no_grad():
+            q_next = StackedMLP.forward(theirs_target, batch[..., in_dim + 3 :]).amax(-1)
+            y = batch[..., in_dim + 1] + gamma * (1.0 - batch[..., in_dim + 2]) * q_next
+        q_all = StackedMLP.forward(theirs, batch[..., :in_dim])
+        q = q_all.gather(-1, batch[..., in_dim : in_dim + 1].long()).squeeze(-1)
+        adam.zero_grad()
+        (q - y).pow(2).mean(-1).sum().backward()
+        adam.step()
+        soft_update(theirs_target, theirs, tau)
+        for a, b in zip(ours, theirs, strict=True):
+            torch.testing.assert_close(a, b.detach(), atol=1e-5, rtol=0)  # (a mix-up: ~1e-3)

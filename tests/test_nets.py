@@ -115,3 +115,15 @@ def test_flushing_subnormals_changes_no_parameter_and_is_undone() -> None:
         assert float(torch.tensor(tiny) / 4) == 0.0
         raise RuntimeError
     assert float(torch.tensor(tiny) / 4) != 0.0
+
+
+def test_stacked_adam_reads_a_gradient_laid_out_otherwise_by_its_values() -> None:
+    """The fused kernel walks raw storage: a transposed gradient (autograd's, of a
+    transposed view of the weight) must update each weight by its own gradient."""
+    gen = torch.Generator().manual_seed(0)
+    grad = torch.randn(3, 4, 64, generator=gen).mT  # (3, 64, 4), laid out (3, 4, 64)
+    a, b = torch.zeros(3, 64, 4), torch.zeros(3, 64, 4)
+    StackedAdam([a], 1e-2).apply([grad])
+    StackedAdam([b], 1e-2).apply([grad.contiguous()])
+    assert torch.equal(a, b)
+    torch.testing.assert_close(a, -1e-2 * torch.sign(grad), atol=1e-6, rtol=0)
