@@ -33,6 +33,9 @@ from aesweep.store import AnyPath
 SNAPSHOT_FILE = ".aesweep-tune-state.zip"  # in the experiment folder (Tune ignores it)
 TUNER_FILE = "tuner.pkl"  # written once, straight to the folder, when an experiment starts
 EXPERIMENT_STATE = "experiment_state-*.json"
+# A copy cut mid-way is written within seconds of the save the driver kept just before
+# it; whole files newer than the kept save by more than this are a later save's.
+STALE_AFTER_S = 60.0
 PICKLE_PROTO = pickle.PROTO  # the first byte of every pickle of protocol 2 or later
 
 
@@ -135,6 +138,12 @@ def mend(folder: AnyPath) -> list[str]:
         )
     if files == kept:
         return []
+    newest = max((folder / n).stat().st_mtime for n in files) if files else 0.0
+    if not cut and newest > kept_at + STALE_AFTER_S:
+        # Whole files written well after the last kept save: that copy was not cut
+        # mid-way, the keeper stopped keeping (a full disk, say). Rolling back to it
+        # would throw away saves that are whole; Tune restores the folder's own.
+        return [f"{folder}: its kept save is older than Tune's whole saved state; not used"]
     differ = sorted(n for n in files.keys() | kept.keys() if files.get(n) != kept.get(n))
     for name in files.keys() - kept.keys():  # a newer save's own file, never kept: unsaved
         (folder / name).unlink()

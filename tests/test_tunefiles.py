@@ -120,3 +120,23 @@ def test_a_lost_snapshot_is_no_snapshot(tmp_path: Path) -> None:
     _copy({STATE: b'{"trial_data": []}'}, folder)
     (folder / tunefiles.SNAPSHOT_FILE).write_bytes(b"PK\x03\x04 cut")  # a machine lost
     assert tunefiles.mend(folder) == []
+
+
+def test_a_stale_kept_save_never_rolls_back_whole_newer_files(tmp_path: Path) -> None:
+    """The keeper stopped keeping (a warning, a full disk) while Tune went on saving: the
+    folder's whole, newer save is Tune's to restore, not rolled back to the kept one."""
+    import os
+
+    staging, folder = tmp_path / "staging", tmp_path / "scenario-0"
+    _copy(_save(staging, trials=2), folder)
+    tunefiles.keep(staging, folder)
+    later = _save(staging, trials=5)
+    _copy(later, folder)
+    when = tunefiles.time.time() + 2 * tunefiles.STALE_AFTER_S
+    for name in later:
+        os.utime(folder / name, (when, when))
+    (line,) = tunefiles.mend(folder)
+    assert "older than Tune's whole saved state" in line
+    assert {n: (folder / n).read_bytes() for n in later} == later
+    (folder / STATE).write_bytes(b"")  # but a cut file is still mended from it
+    assert "cut short" in tunefiles.mend(folder)[0]
