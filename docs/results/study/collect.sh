@@ -1,11 +1,13 @@
 #!/bin/sh
 # Copy the study race's small outputs from its run folder into this folder, and report.
-# Usage: docs/results/study/collect.sh RUN_DIR   (RUN_DIR: the race's DIR/NAME, e.g.
-# /work/study/aesweep_results/study). Never checkpoints: the plan, each finished round's
-# per-seed returns and metrics, the race so far, the summary, best.yaml and the report.
+# Usage: docs/results/study/collect.sh RUN_DIR [OUT]   (RUN_DIR: the race's DIR/NAME, e.g.
+# /work/study/aesweep_results/study; OUT: where its outputs go, by default this folder;
+# a racing search's too, e.g. docs/results/study_racing). Never checkpoints: the plan,
+# each finished round's per-seed returns and metrics, the race so far, the summary,
+# best.yaml and the report.
 set -eu
 run=$1
-here=$(cd "$(dirname "$0")" && pwd)
+here=$(cd "${2:-$(dirname "$0")}" && pwd)
 mkdir -p "$here/race/confirm/rounds"
 cp "$run/spec.yaml" "$here/race/spec.yaml"
 cp "$run/confirm/plan.json" "$here/race/confirm/plan.json"
