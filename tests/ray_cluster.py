@@ -16,6 +16,9 @@ from pathlib import Path
 # whole sweep (a slowed host ran the slowest, the killed driver, in about 12 min), so a
 # slower host is never mistaken for a hung one.
 HANG_S = 3600.0
+# A bound on a server or node's start hanging (Ray, its dashboard, moto, optuna-dashboard):
+# each takes seconds, and a host 2-3x slower with busy neighbours must never fail on one.
+START_S = 600.0
 
 
 def episodes(n: int, at_least: int = 3) -> int:
@@ -116,7 +119,7 @@ class LocalCluster:
             check=True,
             capture_output=True,
             env=self.env,
-            timeout=120,
+            timeout=START_S,
         )
 
     def add_worker(self, num_cpus: int = 1) -> int:
@@ -134,7 +137,7 @@ class LocalCluster:
             check=True,
             capture_output=True,
             env=self.env,
-            timeout=120,
+            timeout=START_S,
         )
         self.workers.append(port)
         return port
@@ -172,7 +175,7 @@ class LocalCluster:
     def dashboard_url(self) -> str:
         return f"http://127.0.0.1:{self.dashboard_port}"
 
-    def wait_dashboard(self, timeout: float = 60) -> None:
+    def wait_dashboard(self, timeout: float = START_S) -> None:
         import urllib.error
         import urllib.request
 

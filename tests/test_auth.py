@@ -12,12 +12,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.ray_cluster import TINY_FIXED, LocalCluster
+from tests.ray_cluster import HANG_S, TINY_FIXED, LocalCluster
 
 
 def run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "aesweep.cli", *args]
-    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=400)
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=HANG_S)
 
 
 def test_cluster_without_authentication_runs_with_no_token_here(tmp_path: Path) -> None:

@@ -26,7 +26,7 @@ import yaml
 from aesweep import failpoints, store
 from aesweep.jsonio import read_json_settled, write_json_atomic
 from aesweep.results import BaselineCache
-from tests.ray_cluster import HANG_S, LocalCluster, free_port
+from tests.ray_cluster import HANG_S, START_S, LocalCluster, free_port
 from tests.test_sweep import spec_text
 
 BUCKET = "sweeps"
@@ -50,7 +50,7 @@ class S3Server:
             stdout=self.log,
             stderr=subprocess.STDOUT,
         )
-        deadline = time.time() + 30
+        deadline = time.time() + START_S
         while True:
             try:
                 socket.create_connection(("127.0.0.1", self.port), timeout=1).close()
@@ -226,10 +226,13 @@ def test_a_frozen_store_is_waited_for_and_a_definite_answer_is_not(
     assert s3.read(f"{root.path.split('/', 1)[1]}/b.json") == b'{"b": 2}'
     if "is not answering" in out:  # said once as it began, and once as it ended
         assert out.count("is not answering") == 1 and out.count("answers again") == 1
+    # A definite answer (no such key) is never waited out: taken for an outage, it would
+    # be retried with backoff for OUTAGE_PATIENCE_S and said to be one.
     start = time.monotonic()
     with pytest.raises(FileNotFoundError):
         (root / "missing.json").read_text()
-    assert time.monotonic() - start < 2
+    assert time.monotonic() - start < store.OUTAGE_PATIENCE_S / 10
+    assert "is not answering" not in capsys.readouterr().out
     assert store.transient(OSError("AWS Error NETWORK_CONNECTION during HeadObject"))
     assert not store.transient(OSError("AWS Error ACCESS_DENIED during HeadObject"))
     assert not store.transient(FileNotFoundError("NETWORK_CONNECTION"))
@@ -514,9 +517,9 @@ def test_an_s3_outage_of_a_minute_is_ridden_out(
             stderr=subprocess.STDOUT,
         )
     print(f"the driver's output: {log}", flush=True)
-    deadline = time.time() + 300
+    deadline = time.time() + HANG_S
     while not any(k.endswith("/result.json") for k in s3.list_keys("outage/")):
-        assert proc.poll() is None and time.time() < deadline, "no trial reported in time"
+        assert proc.poll() is None and time.time() < deadline, "no trial reported"
         time.sleep(0.5)
     s3.proc.send_signal(signal.SIGSTOP)
     frozen = time.time()
@@ -529,27 +532,37 @@ def test_an_s3_outage_of_a_minute_is_ridden_out(
     text = log.read_text()
     assert proc.returncode == 0, text[-3000:]
     assert "errored" not in text and "Traceback" not in text, text[-3000:]
-    # Said in aesweep's words, in a line or a few (once per process that waited), not
-    # in Tune's warning repeated every second.
+    # Said in aesweep's words, in a few lines per process that waited (as the outage began
+    # and ended, and a call that took long, at most once a minute: 4 in 65 s), not in
+    # Tune's warning repeated every second. Which processes were mid-call when the store
+    # froze is a matter of timing: the driver, the baseline and 4 trials could have been.
     said = [line for line in text.splitlines() if "aesweep: the store" in line]
-    assert 1 <= len(said) <= 8, said
+    assert 1 <= len(said) <= 4 * 6, said
     assert "Saving the experiment state" not in text
     assert time.time() - frozen > 65
     summary = json.loads(s3.read("outage/outage/summary.json"))
     assert summary["status_counts"] == {"TERMINATED": 4}
 
 
-def test_a_file_rewritten_in_place_is_read_once_it_is_whole(tmp_path: Path) -> None:
+def test_a_file_rewritten_in_place_is_read_once_it_is_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Tune's driver copies params.json over the experiment folder's again and again,
     without a rename: `status` once read one half-copied. It is read again until whole."""
-    import threading
-
     path = tmp_path / "params.json"
     path.write_text("")  # truncated, as mid-copy
-    later = threading.Timer(0.2, lambda: path.write_text('{"run": "candidate-0"}'))
-    later.start()
+    # The copy finishes while the reader waits to read again (at its first wait, so no
+    # thread's timing decides it).
+    waits: list[float] = []
+
+    def copy_finishes(seconds: float) -> None:
+        waits.append(seconds)
+        path.write_text('{"run": "candidate-0"}')
+
+    monkeypatch.setattr(time, "sleep", copy_finishes)
     assert read_json_settled(path) == {"run": "candidate-0"}
-    later.join()
+    assert len(waits) == 1
+    monkeypatch.undo()
     path.write_text('{"run": ')  # cut short for good
     assert read_json_settled(path) is None
     assert read_json_settled(tmp_path / "missing.json") is None

@@ -30,7 +30,7 @@ from aesweep.race import decide
 from aesweep.results import load_experiment_spec, summarize
 from aesweep.search import journal_storage
 from tests.cli_in_process import run_main
-from tests.ray_cluster import HANG_S, TINY_FIXED, LocalCluster, free_port
+from tests.ray_cluster import HANG_S, START_S, TINY_FIXED, LocalCluster, free_port
 from tests.ray_cluster import episodes as scaled_episodes
 
 TINY_SWEEP = """\
@@ -198,7 +198,7 @@ def test_smoke_sweep_export_and_rerun_exported(cluster: LocalCluster, tmp_path: 
     assert listed["directions"] == [direction]
 
 
-def _get_json(url: str, server: subprocess.Popen[bytes], timeout: float = 60) -> Any:
+def _get_json(url: str, server: subprocess.Popen[bytes], timeout: float = START_S) -> Any:
     deadline = time.time() + timeout
     while True:
         assert server.poll() is None, server.stderr.read().decode() if server.stderr else ""

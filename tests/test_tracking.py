@@ -25,7 +25,7 @@ from mlflow.tracking import MlflowClient
 
 from aesweep import failpoints, tracking
 from aesweep.results import load_experiment_spec, summarize
-from tests.ray_cluster import HANG_S, LocalCluster, free_port
+from tests.ray_cluster import HANG_S, START_S, LocalCluster, free_port
 from tests.test_sweep import (
     _finished_search_trials,
     _held_search_trial,
@@ -91,8 +91,10 @@ class MLflowServer:
             stderr=subprocess.DEVNULL,
             start_new_session=True,
         )  # fmt: skip
+        deadline = time.time() + START_S  # a bound on a hang only
         while True:  # a state, not a duration: its health endpoint answers
             assert self.proc.poll() is None, "mlflow server exited"
+            assert time.time() < deadline, "mlflow server never answered"
             try:
                 urllib.request.urlopen(f"{self.url}/health", timeout=2).read()
                 return
