@@ -155,6 +155,7 @@ def train_dqn(
     replay_rows = replay.numpy()  # the same memory; one row per agent is written per step
     agent_offsets = (torch.arange(k_agents) * dqn.buffer_size).unsqueeze(1)
     size = np.zeros(k_agents, dtype=np.int64)
+    every_agent = np.arange(k_agents)
     pos = np.zeros(k_agents, dtype=np.int64)
     explore = BlockStream([stream(s, "exploration") for s in seeds], per_draw=2)
     replay_draws = BlockStream([stream(s, "replay") for s in seeds], dqn.batch_size, block=256)
@@ -172,6 +173,7 @@ def train_dqn(
     losses: list[list[float]] = [[] for _ in seeds]
     env_steps = [0] * k_agents
     loss_sum = torch.zeros(k_agents)
+    loss_sums = loss_sum.numpy()  # the same memory: NumPy reads and writes one agent 20–40× faster
     loss_count = np.zeros(k_agents, dtype=np.int64)
     step = 0
     next_checkpoint = checkpoint_every or 0
@@ -294,13 +296,23 @@ def train_dqn(
         ended, fresh = envs.step(actions, active, next_obs, scalars[:, 1], scalars[:, 2])
         following = augment(next_obs)
         row = np.concatenate([current, scalars, following], axis=1)
-        # Agents whose row is a reset observation (EnvPool) store no transition.
-        stepped = [k for k in active if k not in fresh] if fresh else active
-        replay_rows[stepped, pos[stepped]] = row[stepped]
-        pos[stepped] = (pos[stepped] + 1) % dqn.buffer_size
-        size[stepped] = np.minimum(size[stepped] + 1, dqn.buffer_size)
-        ep_return[stepped] += scalars[stepped, 1]
-        ep_steps[stepped] += 1
+        if not fresh and len(active) == k_agents:
+            # Every agent stepped (the usual case): whole-array updates, the same values
+            # as the indexed ones below at a third of their cost.
+            replay_rows[every_agent, pos] = row
+            pos += 1
+            pos %= dqn.buffer_size
+            np.minimum(size + 1, dqn.buffer_size, out=size)
+            ep_return += scalars[:, 1]
+            ep_steps += 1
+        else:
+            # Agents whose row is a reset observation (EnvPool) store no transition.
+            stepped = [k for k in active if k not in fresh] if fresh else active
+            replay_rows[stepped, pos[stepped]] = row[stepped]
+            pos[stepped] = (pos[stepped] + 1) % dqn.buffer_size
+            size[stepped] = np.minimum(size[stepped] + 1, dqn.buffer_size)
+            ep_return[stepped] += scalars[stepped, 1]
+            ep_steps[stepped] += 1
         step += 1
         current = following
 
@@ -312,7 +324,7 @@ def train_dqn(
                 episode_steps[k].append(int(ep_steps[k]))
                 env_steps[k] += int(ep_steps[k])
                 n = int(loss_count[k])
-                losses[k].append(float(loss_sum[k]) / n if n else math.nan)
+                losses[k].append(float(loss_sums[k]) / n if n else math.nan)
                 if n and not math.isfinite(losses[k][-1]):
                     raise DivergenceError(
                         f"agent {k}: non-finite TD loss in episode {len(returns[k])}"
@@ -321,7 +333,7 @@ def train_dqn(
                     raise DivergenceError(
                         f"agent {k}: non-finite return in episode {len(returns[k])}"
                     )
-                loss_sum[k] = 0.0
+                loss_sums[k] = 0.0
                 loss_count[k] = 0
                 ep_return[k] = 0.0
                 ep_steps[k] = 0
