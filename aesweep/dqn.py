@@ -55,6 +55,44 @@ def bound_heap_growth() -> None:
     libc.mallopt(m_mmap_threshold, 128 * 1024)
 
 
+HUGE_PAGE = 2 * 1024 * 1024  # x86-64's and most arm64 kernels' transparent huge page
+
+
+def huge_page_span(address: int, nbytes: int, page: int = HUGE_PAGE) -> tuple[int, int]:
+    """(start, end) of the whole ``page``-aligned pages inside [address, address + nbytes);
+    start == end when none fits."""
+    start = -(-address // page) * page
+    return start, max(start, (address + nbytes) // page * page)
+
+
+def advise_huge_pages(tensor: torch.Tensor) -> bool:
+    """Ask Linux to back ``tensor``'s memory with huge pages; call before it is first touched.
+
+    The learning step gathers its minibatch from random rows of a replay of up to
+    hundreds of MB, and with 4 KiB pages nearly every row costs a TLB miss: over a full
+    K = 16 replay (100,000 rows an agent) a learn step's median fell by 4–9 % with 2 MiB
+    pages (``benchmarks/learn_step.py``; a drifting host, so a modest gain). Where transparent
+    huge pages are set to ``madvise`` (a common default) they must be asked for; where
+    ``always``, this changes nothing. Only where the memory lies changes, never a value.
+    Returns whether the kernel took the advice (False off Linux or without the call).
+    """
+    import ctypes
+    import mmap
+    import sys
+
+    advice = getattr(mmap, "MADV_HUGEPAGE", None)
+    if not sys.platform.startswith("linux") or advice is None:
+        return False
+    start, end = huge_page_span(tensor.data_ptr(), tensor.numel() * tensor.element_size())
+    if end == start:
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    except OSError:  # not glibc (musl, ...)
+        return False
+    return libc.madvise(ctypes.c_void_p(start), ctypes.c_size_t(end - start), advice) == 0
+
+
 class DivergenceError(RuntimeError):
     """Training produced a non-finite loss, Q-value or return."""
 
@@ -149,8 +187,11 @@ def train_dqn(
     # Replay: one row per transition, [s, a, r, terminated, s'], for every agent at once.
     # Each active agent adds one row per step (but on EnvPool's reset steps), at its `pos`.
     width = 2 * in_dim + 3
-    # Touched up front (fill_), so a trial that fits in memory at its start fits to its end.
-    replay = torch.empty(k_agents, dqn.buffer_size, width).fill_(0.0)
+    # Touched up front (fill_), so a trial that fits in memory at its start fits to its end;
+    # huge pages asked for before that, so that the touch lays them out.
+    replay = torch.empty(k_agents, dqn.buffer_size, width)
+    advise_huge_pages(replay)
+    replay.fill_(0.0)
     replay_flat = replay.view(-1, width)  # gathers use index_select on this
     replay_rows = replay.numpy()  # the same memory; one row per agent is written per step
     agent_offsets = (torch.arange(k_agents) * dqn.buffer_size).unsqueeze(1)

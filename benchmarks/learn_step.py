@@ -9,6 +9,8 @@ Issue #29 item 1: is the learner near what the core does for its shapes? On one 
   every layer and the input gradients of all but the first. Twice, interleaved: as
   shipped (the narrow output layer turned, ``aesweep.nets.TURN_BELOW``) and plain;
 - one 512³ matmul (the core's large-GEMM rate, the same run);
+- the shipped step over a full replay (100,000 rows an agent, fresh rows each step, as
+  in a long trial), with 4 KiB pages and with huge pages advised (``train_dqn``'s way);
 - each matmul of the step alone at its shape, as the step calls it, and the same
   product in the other orientation (``(Wᵀ xᵀ)ᵀ``: torch picks another kernel by shape).
 
@@ -31,6 +33,7 @@ from typing import Any
 
 import torch
 
+from aesweep.dqn import advise_huge_pages
 from aesweep.jsonio import write_json_atomic
 from aesweep.learner import QLearner
 from aesweep.nets import StackedAdam, StackedMLP
@@ -58,16 +61,23 @@ def learn_step_macs(k: int, sizes: tuple[int, ...], batch: int) -> int:
 
 
 def learner(
-    k: int, in_dim: int, seed: int = 0, turned: list[bool] | None = None
+    k: int,
+    in_dim: int,
+    seed: int = 0,
+    turned: list[bool] | None = None,
+    capacity: int = 4096,
+    huge_pages: bool = False,
 ) -> tuple[QLearner, torch.Tensor]:
     gens = [torch.Generator().manual_seed(seed + i) for i in range(k)]
     net = StackedMLP((in_dim, HIDDEN, HIDDEN, ACTIONS))
     online = net.init(gens, requires_grad=False)
     target = [t.clone() for t in online]
-    capacity = 4096
     width = 2 * in_dim + 3
     g = torch.Generator().manual_seed(seed + 1000)
-    replay = torch.randn(k * capacity, width, generator=g)
+    replay = torch.empty(k * capacity, width)
+    if huge_pages:  # before the memory is first touched, as train_dqn does
+        advise_huge_pages(replay)
+    replay.normal_(generator=g)
     replay[:, in_dim] = torch.randint(0, ACTIONS, (k * capacity,), generator=g).float()
     replay[:, in_dim + 2] = (torch.rand(k * capacity, generator=g) < 0.02).float()
     adam = StackedAdam(online, 6.3e-4)
@@ -91,6 +101,39 @@ def _cases(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, d: torch.Tensor) -
         "weight grad (dT@x) other way": lambda: torch.bmm(dt, x, out=gwt),
         "input grad d@WT": lambda: torch.bmm(d, w.transpose(1, 2), out=gx),
     }
+
+
+def full_replay_steps(k: int, in_dim: int, rounds: int = 4) -> list[dict[str, Any]]:
+    """The shipped step over a full replay (100,000 rows an agent, as a long trial has it),
+    fresh random rows each step, with 4 KiB pages and with huge pages asked for.
+
+    Interleaved, one replay alive at a time; rows drawn anew each step, as in training,
+    so the gather misses the caches as it does there (the rows above repeat).
+    """
+    capacity = 100_000
+    g = torch.Generator().manual_seed(11)
+    offsets = torch.arange(k)[:, None] * capacity
+    draws = [torch.randint(0, capacity, (k, BATCH), generator=g) + offsets for _ in range(400)]
+    times: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(rounds):
+        for huge in (False, True):
+            q, _ = learner(k, in_dim, capacity=capacity, huge_pages=huge)
+            for rows in draws[:50]:
+                q.step(rows)
+            start = time.perf_counter()
+            for rows in draws:
+                q.step(rows)
+            times[huge].append((time.perf_counter() - start) / len(draws))
+            del q
+    return [
+        {
+            "pages": "huge (advised)" if huge else "4 KiB",
+            "us_min": round(min(spent) * 1e6, 1),
+            "us_median": round(statistics.median(spent) * 1e6, 1),
+            "us_rounds": [round(s * 1e6, 1) for s in spent],
+        }
+        for huge, spent in times.items()
+    ]
 
 
 def matmul_shapes(k: int, in_dim: int) -> list[dict[str, Any]]:
@@ -166,6 +209,12 @@ def main() -> None:
                 f"learn step, K {args.k}, {arm}, {name}: {s * 1e6:.0f} µs "
                 f"(median {median * 1e6:.0f}), {macs / 1e6:.1f} M MAC, "
                 f"{rate:.1f} GMAC/s ({rate / gemm:.0%} of the 512³ GEMM)"
+            )
+        report.setdefault("full_replay", {})[arm] = full = full_replay_steps(args.k, in_dim)
+        for row in full:
+            print(
+                f"learn step over a full replay, {row['pages']} pages: {row['us_min']:.0f} µs "
+                f"(median {row['us_median']:.0f}; rounds {row['us_rounds']})"
             )
         report["matmuls"][arm] = matmul_shapes(args.k, in_dim)
         for row in report["matmuls"][arm]:

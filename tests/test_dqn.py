@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from aesweep.config import TrialConfig
-from aesweep.dqn import DQNRun, train_dqn
+from aesweep.dqn import HUGE_PAGE, DQNRun, advise_huge_pages, huge_page_span, train_dqn
 from aesweep.nets import StackedMLP
 
 
@@ -236,7 +236,7 @@ MEMORY_CHILD = """
 import sys, torch
 torch.set_num_threads(1)
 from aesweep.config import TrialConfig
-from aesweep.dqn import DQNRun, train_dqn
+from aesweep.dqn import HUGE_PAGE, DQNRun, advise_huge_pages, huge_page_span, train_dqn
 config = TrialConfig.from_dict({"seeds": 16, "arm": "baseline", "metrics": {"eval_episodes": 0},
     "budget": {"episodes": 100000, "max_env_steps": int(sys.argv[1])}})
 train_dqn(config)
@@ -261,3 +261,25 @@ def test_memory_does_not_grow_with_the_length_of_training() -> None:
 
     short, long = peak_mib(500), peak_mib(5000)  # 8,000 and 80,000 agent-steps
     assert long - short < 150, (short, long)  # unfixed: about +650 MiB
+
+
+def test_huge_page_span_is_the_whole_pages_inside_the_block():
+    mib = 1024 * 1024
+    # A block from 1 MiB to 7 MiB holds the 2 MiB pages at 2 and 4 MiB, not the one at 6.
+    assert huge_page_span(1 * mib, 6 * mib, 2 * mib) == (2 * mib, 6 * mib)
+    # Aligned at both ends: all of it.
+    assert huge_page_span(4 * mib, 4 * mib, 2 * mib) == (4 * mib, 8 * mib)
+    # Smaller than a page, or straddling one boundary only: nothing.
+    assert huge_page_span(1 * mib, 2 * mib, 2 * mib) == (2 * mib, 2 * mib)
+    assert huge_page_span(3 * mib, 1 * mib, 2 * mib) == (4 * mib, 4 * mib)
+    assert HUGE_PAGE == 2 * mib
+
+
+def test_advising_huge_pages_changes_no_value():
+    # Advised after a first touch too (the advice only moves pages, never their contents).
+    tensor = torch.arange(3 * HUGE_PAGE // 4, dtype=torch.float32)
+    before = tensor.clone()
+    advise_huge_pages(tensor)
+    assert torch.equal(tensor, before)
+    tensor.add_(1.0)
+    assert torch.equal(tensor, before + 1.0)
