@@ -74,7 +74,10 @@ def advise_huge_pages(tensor: torch.Tensor) -> bool:
     pages (``benchmarks/learn_step.py``; a drifting host, so a modest gain). Where transparent
     huge pages are set to ``madvise`` (a common default) they must be asked for; where
     ``always``, this changes nothing. Only where the memory lies changes, never a value.
-    Returns whether the kernel took the advice (False off Linux or without the call).
+    Returns whether the call succeeded: False off Linux, without the call, or with no
+    whole huge page inside; True wherever the kernel has transparent huge pages, even set
+    to ``never`` (it records the advice). Whether huge pages then back the memory is the
+    kernel's choice (free contiguous memory, its settings).
     """
     import ctypes
     import mmap

@@ -115,9 +115,13 @@ def full_replay_steps(k: int, in_dim: int, rounds: int = 4) -> list[dict[str, An
     offsets = torch.arange(k)[:, None] * capacity
     draws = [torch.randint(0, capacity, (k, BATCH), generator=g) + offsets for _ in range(400)]
     times: dict[bool, list[float]] = {False: [], True: []}
-    for _ in range(rounds):
-        for huge in (False, True):
+    huge_kib: list[int] = []
+    for i in range(rounds):
+        # Either order in turn, so neither page size always runs first.
+        for huge in (False, True) if i % 2 == 0 else (True, False):
             q, _ = learner(k, in_dim, capacity=capacity, huge_pages=huge)
+            if huge:
+                huge_kib.append(anon_huge_kib())
             for rows in draws[:50]:
                 q.step(rows)
             start = time.perf_counter()
@@ -131,9 +135,28 @@ def full_replay_steps(k: int, in_dim: int, rounds: int = 4) -> list[dict[str, An
             "us_min": round(min(spent) * 1e6, 1),
             "us_median": round(statistics.median(spent) * 1e6, 1),
             "us_rounds": [round(s * 1e6, 1) for s in spent],
+            # What the kernel gave: this process's huge-page memory with the replay alive.
+            **({"anon_huge_kib_rounds": huge_kib} if huge else {}),
         }
         for huge, spent in times.items()
     ]
+
+
+def anon_huge_kib() -> int:
+    """This process's memory in transparent huge pages, KiB (Linux; -1 elsewhere)."""
+    try:
+        text = Path("/proc/self/smaps_rollup").read_text()
+    except OSError:
+        return -1
+    return int(text.split("AnonHugePages:")[1].split()[0])
+
+
+def thp_setting() -> str | None:
+    """The kernel's transparent-huge-page mode ('[madvise]' etc.), or None."""
+    try:
+        return Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text().strip()
+    except OSError:
+        return None
 
 
 def matmul_shapes(k: int, in_dim: int) -> list[dict[str, Any]]:
@@ -176,6 +199,7 @@ def main() -> None:
         "torch": torch.__version__,
         "capability": torch.backends.cpu.get_cpu_capability(),
         "gemm_512_gmac_s": round(gemm, 1),
+        "transparent_hugepage": thp_setting(),
         "steps": [],
         "matmuls": {},
     }
@@ -214,7 +238,13 @@ def main() -> None:
         for row in full:
             print(
                 f"learn step over a full replay, {row['pages']} pages: {row['us_min']:.0f} µs "
-                f"(median {row['us_median']:.0f}; rounds {row['us_rounds']})"
+                f"(median {row['us_median']:.0f}; rounds {row['us_rounds']}"
+                + (
+                    f"; huge-page KiB {row['anon_huge_kib_rounds']}"
+                    if "anon_huge_kib_rounds" in row
+                    else ""
+                )
+                + ")"
             )
         report["matmuls"][arm] = matmul_shapes(args.k, in_dim)
         for row in report["matmuls"][arm]:

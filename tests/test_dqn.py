@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -236,7 +239,7 @@ MEMORY_CHILD = """
 import sys, torch
 torch.set_num_threads(1)
 from aesweep.config import TrialConfig
-from aesweep.dqn import HUGE_PAGE, DQNRun, advise_huge_pages, huge_page_span, train_dqn
+from aesweep.dqn import DQNRun, train_dqn
 config = TrialConfig.from_dict({"seeds": 16, "arm": "baseline", "metrics": {"eval_episodes": 0},
     "budget": {"episodes": 100000, "max_env_steps": int(sys.argv[1])}})
 train_dqn(config)
@@ -272,14 +275,17 @@ def test_huge_page_span_is_the_whole_pages_inside_the_block():
     # Smaller than a page, or straddling one boundary only: nothing.
     assert huge_page_span(1 * mib, 2 * mib, 2 * mib) == (2 * mib, 2 * mib)
     assert huge_page_span(3 * mib, 1 * mib, 2 * mib) == (4 * mib, 4 * mib)
-    assert HUGE_PAGE == 2 * mib
+    assert 2 * mib == HUGE_PAGE
 
 
-def test_advising_huge_pages_changes_no_value():
-    # Advised after a first touch too (the advice only moves pages, never their contents).
-    tensor = torch.arange(3 * HUGE_PAGE // 4, dtype=torch.float32)
-    before = tensor.clone()
-    advise_huge_pages(tensor)
-    assert torch.equal(tensor, before)
-    tensor.add_(1.0)
-    assert torch.equal(tensor, before + 1.0)
+def test_huge_pages_are_advised_before_the_first_touch_and_change_no_value():
+    # As train_dqn does it: advised while untouched, then filled. Where the kernel has
+    # transparent huge pages (the sysfs folder exists), the advice is taken.
+    tensor = torch.empty(3 * HUGE_PAGE // 4 + 123, dtype=torch.float32)
+    taken = advise_huge_pages(tensor)
+    thp = sys.platform.startswith("linux") and Path("/sys/kernel/mm/transparent_hugepage").is_dir()
+    assert taken == thp
+    tensor.copy_(torch.arange(tensor.numel(), dtype=torch.float32))
+    assert torch.equal(tensor, torch.arange(tensor.numel(), dtype=torch.float32))
+    # Too small to hold a whole huge page: nothing to advise.
+    assert advise_huge_pages(torch.empty(16)) is False
