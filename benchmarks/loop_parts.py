@@ -5,7 +5,9 @@ Run on one core, torch with one thread, on an idle machine:
     .venv/bin/python benchmarks/loop_parts.py --rounds 3 --json parts.json
 
 Each row is timed in the same process, the rows interleaved round by round, and given
-as microseconds per lockstep step (K agents each step once) and as agent-steps/s:
+as microseconds per lockstep step (K agents each step once) and as agent-steps/s. Only
+the loops are timed: creating the envs, and a trial's replay and networks, are left out
+(``train_dqn``'s own clock, as a trial's reported rate):
 
 - ``raw``: one gymnasium LunarLander-v3 (``gym.make``), random actions, times K;
 - ``envs``: aesweep's K gymnasium environments (σ_env noise), random actions;
@@ -85,24 +87,21 @@ def part_timers() -> Iterator[dict[str, float]]:
             setattr(owner, attr, originals[name])
 
 
-def timed(fn: Any) -> tuple[float, float]:
-    """(wall s, this process's CPU s) of ``fn()``."""
-    wall, cpu = time.perf_counter(), time.process_time()
-    fn()
-    return time.perf_counter() - wall, time.process_time() - cpu
-
-
-def raw(k: int, steps: int) -> None:
+def raw(k: int, steps: int) -> float:
+    """Seconds of ``steps × k`` random steps of one ``gym.make`` env (its creation apart)."""
     env = gym.make("LunarLander-v3")
     actions = np.random.default_rng(0).integers(0, 4, steps * k).tolist()
     env.reset(seed=0)
+    start = time.perf_counter()
     for a in actions:
         _, _, terminated, truncated, _ = env.step(a)
         if terminated or truncated:
             env.reset()
+    return time.perf_counter() - start
 
 
-def envs_only(config: TrialConfig, steps: int) -> None:
+def envs_only(config: TrialConfig, steps: int) -> float:
+    """Seconds of ``steps`` random lockstep steps of aesweep's K envs (their creation apart)."""
     k = config.seeds
     envs = make_envs(config.scenario, config.seed_list, noise="obs_noise", reset="env_reset")
     envs.reset_all()
@@ -110,11 +109,14 @@ def envs_only(config: TrialConfig, steps: int) -> None:
     next_obs = np.zeros((k, 8), np.float32)
     rewards, terminated = np.zeros(k, np.float32), np.zeros(k, np.float32)
     active = list(range(k))
+    start = time.perf_counter()
     for a in actions:
         ended, _ = envs.step(a, active, next_obs, rewards, terminated)
         if ended:
             envs.reset(ended)
+    spent = time.perf_counter() - start
     envs.close()
+    return spent
 
 
 def trial_config(k: int, steps: int, dqn: dict[str, Any]) -> TrialConfig:
@@ -158,14 +160,18 @@ def main() -> None:
     base = configs["whole loop"]
     encoder = pretrain(base.ae, "LunarLander-v3", 8, base.seed_list).encoder
 
-    def loop(name: str) -> None:
-        train_dqn(configs[name], encoder)
+    # train_dqn's own clock (DQNRun.wall_s) times its loop only: the envs' creation, the
+    # replay's allocation and fill (275 MB at K 16) and the networks' init are left out,
+    # as a trial's reported rate leaves them out.
+    def loop(name: str) -> float:
+        return train_dqn(configs[name], encoder).wall_s
 
-    def whole_loop_in_parts() -> None:
+    def whole_loop_in_parts() -> float:
         with part_timers() as parts:
-            train_dqn(configs["whole loop"], encoder)
+            wall = train_dqn(configs["whole loop"], encoder).wall_s
         for name, seconds in parts.items():
             in_place[name].append(seconds)
+        return wall
 
     rows: dict[str, Any] = {
         "raw": lambda: raw(k, steps),
@@ -174,25 +180,23 @@ def main() -> None:
         "whole loop, parts timed": whole_loop_in_parts,
     }
     in_place: dict[str, list[float]] = {name: [] for name in PARTS}
-    times: dict[str, list[tuple[float, float]]] = {name: [] for name in rows}
+    times: dict[str, list[float]] = {name: [] for name in rows}
     for _ in range(args.rounds):
         for name, fn in rows.items():
-            times[name].append(timed(fn))
+            times[name].append(fn())
 
     out: dict[str, Any] = {"k": k, "steps": steps, "rounds": args.rounds, "busy": busy, "rows": {}}
-    print(f"K {k}, {steps} lockstep steps a row, {args.rounds} rounds (medians)")
-    print(f"{'row':<22} {'µs/step wall':>13} {'µs/step CPU':>12} {'agent-steps/s':>14}")
-    for name, pairs in times.items():
-        wall = statistics.median(w for w, _ in pairs) / steps * 1e6
-        cpu_us = statistics.median(c for _, c in pairs) / steps * 1e6
+    print(f"K {k}, {steps} lockstep steps a row, {args.rounds} rounds (medians; loops only)")
+    print(f"{'row':<26} {'µs/step':>9} {'agent-steps/s':>14}")
+    for name, walls in times.items():
+        wall = statistics.median(walls) / steps * 1e6
         rate = k / wall * 1e6
         out["rows"][name] = {
-            "us_per_step_wall": wall,
-            "us_per_step_cpu": cpu_us,
+            "us_per_step": wall,
             "agent_steps_per_s": rate,
-            "rounds_wall_s": [w for w, _ in pairs],
+            "rounds_s": walls,
         }
-        print(f"{name:<22} {wall:>13.0f} {cpu_us:>12.0f} {rate:>14,.0f}")
+        print(f"{name:<26} {wall:>9.0f} {rate:>14,.0f}")
     print("whole loop, each part's time in place (µs per lockstep step):")
     out["in_place_us_per_step"] = {}
     for name, values in in_place.items():
