@@ -70,9 +70,10 @@ def advise_huge_pages(tensor: torch.Tensor) -> bool:
 
     The learning step gathers its minibatch from random rows of a replay of up to
     hundreds of MB, and with 4 KiB pages nearly every row costs a TLB miss: over a full
-    K = 16 replay (100,000 rows an agent) a learn step's median fell by 4–9 % with 2 MiB
-    pages (``benchmarks/learn_step.py``; a drifting host, so a modest gain). Where transparent
-    huge pages are set to ``madvise`` (a common default) they must be asked for; where
+    K = 16 replay (100,000 rows an agent) a learn step's median fell by 7–9 % in the AE
+    arm and 1–4 % in the baseline with 2 MiB pages (``benchmarks/learn_step.py``, two runs
+    on a drifting host: a modest gain). Where transparent huge pages are set to
+    ``madvise`` (a common default) they must be asked for; where
     ``always``, this changes nothing. Only where the memory lies changes, never a value.
     Returns whether the call succeeded: False off Linux, without the call, or with no
     whole huge page inside; True wherever the kernel has transparent huge pages, even set
@@ -217,7 +218,7 @@ def train_dqn(
     losses: list[list[float]] = [[] for _ in seeds]
     env_steps = [0] * k_agents
     loss_sum = torch.zeros(k_agents)
-    loss_sums = loss_sum.numpy()  # the same memory: NumPy reads and writes one agent 20–40× faster
+    loss_sums = loss_sum.numpy()  # the same memory: one agent read 17×, written 38× faster
     loss_count = np.zeros(k_agents, dtype=np.int64)
     step = 0
     next_checkpoint = checkpoint_every or 0
@@ -342,7 +343,7 @@ def train_dqn(
         row = np.concatenate([current, scalars, following], axis=1)
         if not fresh and len(active) == k_agents:
             # Every agent stepped (the usual case): whole-array updates, the same values
-            # as the indexed ones below at a third of their cost.
+            # as the indexed ones below without building index arrays every step.
             replay_rows[every_agent, pos] = row
             pos += 1
             pos %= dqn.buffer_size
