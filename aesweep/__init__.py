@@ -10,6 +10,11 @@ from __future__ import annotations
 
 from typing import Any
 
+from aesweep import blas_core
+
+# First, before anything loads NumPy: its BLAS kernels fixed in code, not by the host.
+blas_core.pin()
+
 __version__ = "0.1.0"
 
 __all__ = [

@@ -12,7 +12,7 @@ from typing import Any
 
 import ray
 
-from aesweep import auth, failpoints
+from aesweep import auth, blas_core, failpoints
 from aesweep.results import SweepError
 
 
@@ -24,9 +24,15 @@ def connect(address: str | None, dashboard_host: str = "127.0.0.1") -> dict[str,
     """
     if ray.is_initialized():
         return {"dashboard_url": None, "token": auth.token_source()}
-    # A fault test's failpoints (aesweep.failpoints) reach the run's workers with it.
-    points = failpoints.environment()
-    extra: dict[str, Any] = {"runtime_env": {"env_vars": points}} if points else {}
+    # A fault test's failpoints (aesweep.failpoints) reach the run's workers with it. Each
+    # worker pins NumPy's BLAS core by its own CPU as it starts (a cluster's nodes did not
+    # inherit this process's environment; a local instance's did, and keep it), and a
+    # BLAS setting the user made here goes with the run.
+    env_vars = {**failpoints.environment(), **blas_core.USER_SETTINGS}
+    runtime_env: dict[str, Any] = {"worker_process_setup_hook": blas_core.WORKER_SETUP}
+    if env_vars:
+        runtime_env["env_vars"] = env_vars
+    extra: dict[str, Any] = {"runtime_env": runtime_env}
     if address:
         info = _join(address, extra)
     else:

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from aesweep import failpoints, racing
+from aesweep import blas_core, failpoints, racing
 from aesweep.config import MAX_SEED, ConfigError, TrialConfig
 from aesweep.fingerprint import code_differences, same_code
 from aesweep.jsonio import json_safe, read_json_settled, write_json_atomic
@@ -834,17 +834,16 @@ def check_continue(
     if change and not adopting and is_search_plan(plan):
         raise SweepError(
             f"{change}: a racing search pools every round's seeds, so it runs under one code "
-            f"and CPU capability; resume it from the commit it started on (or with "
-            f"ATEN_CPU_CAPABILITY={plan['code'].get('cpu_capability')}), or move {folder} "
-            "away to search anew"
+            f"and CPU capability; resume it from the commit it started on"
+            f"{kernels_hint(plan['code'], code)}, or move {folder} away to search anew"
         )
     if change and not adopting:
         raise SweepError(
             f"{change}: a race pools every round's seeds, so it runs under one code and CPU "
-            f"capability; continue it from the commit it started on (or with "
-            f"ATEN_CPU_CAPABILITY={plan['code'].get('cpu_capability')}), or with "
-            "--adopt-code, which first runs a kept run again and goes on only if this code "
-            f"gives its numbers, or move {folder} away to race anew"
+            f"capability; continue it from the commit it started on"
+            f"{kernels_hint(plan['code'], code)}, or with --adopt-code, which first runs a kept "
+            f"run again and goes on only if this code gives its numbers, or move {folder} "
+            "away to race anew"
         )
 
 
@@ -1027,6 +1026,28 @@ def adopt_code(
         },
     ]
     return {**plan, "code": code, "code_history": history}
+
+
+def kernels_hint(plan_code: dict[str, Any], code: dict[str, Any]) -> str:
+    """ ", or where ..." naming the settings under which this host's kernels may compute
+    as the race's, for the kernels that differ ("" when none does): torch's capability as
+    torch spells it (it ignores "AVX2"), NumPy's BLAS core (:mod:`aesweep.blas_core`)."""
+    ours, theirs = code.get("numerics_kernels") or {}, plan_code.get("numerics_kernels") or {}
+    differ = {k for k in theirs if ours.get(k) != theirs[k]}
+    if not theirs and plan_code.get("cpu_capability") != code.get("cpu_capability"):
+        differ = {"torch"}  # a plan from before the numerics: only the name tells
+    settings = []
+    if differ - {"act"}:
+        capability = str(plan_code.get("cpu_capability") or "").lower() or "its capability"
+        settings.append(f"ATEN_CPU_CAPABILITY={capability} for torch's")
+    if "act" in differ:
+        settings.append(
+            f"{blas_core.CORE_VAR} for NumPy's BLAS, as the race's host ran it ({blas_core.CORE} "
+            f"where aesweep pinned it, the CPU's own with {blas_core.NATIVE_VAR}=1)"
+        )
+    return (
+        f", or where the kernels compute as the race's ({'; '.join(settings)})" if settings else ""
+    )
 
 
 def code_change(plan_code: dict[str, Any], code: dict[str, Any] | None, where: str) -> str | None:

@@ -31,6 +31,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import numpy as np
 import torch
 

@@ -31,6 +31,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import torch
 
 from aesweep.dqn import advise_huge_pages

@@ -36,6 +36,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import gymnasium as gym
 import numpy as np
 import torch

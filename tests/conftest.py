@@ -5,6 +5,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+import aesweep  # noqa: F401  (before torch: it pins NumPy's BLAS core before NumPy loads)
+
+# isort: split
 import torch
 
 from tests import fake_envs

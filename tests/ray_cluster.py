@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from aesweep import blas_core
+
 # A bound on a hang, never on a run: far above what any host takes for a fault test's
 # whole sweep (a slowed host ran the slowest, the killed driver, in about 12 min), so a
 # slower host is never mistaken for a hung one.
@@ -92,8 +94,11 @@ class LocalCluster:
             **(env or {}),
         }
         mode = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": self.token} if self.token else {}
+        # The nodes' own environment, as on a real cluster: started by `ray start`, never
+        # by aesweep, so its pinned BLAS core reaches their workers only through the run.
+        nodes = {k: v for k, v in base.items() if k != blas_core.CORE_VAR}
         self.env = {
-            **base,
+            **nodes,
             "HOME": str(self.homes / "node"),
             **(mode or {"RAY_AUTH_MODE": "disabled"}),
         }

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from aesweep import failpoints
+from aesweep import blas_core, failpoints, fingerprint
 from tests.ray_cluster import HANG_S, LocalCluster, episodes, free_port
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,6 +76,36 @@ def test_trials_spread_over_both_nodes(two_nodes: tuple[LocalCluster, int], tmp_
     assert summary["status_counts"] == {"TERMINATED": 2}
     # One CPU per node and two trials at once: each node ran one.
     assert len({t["node_id"] for t in summary["trials"]}) == 2
+    # Both computed what this process computes: the run took the pinned BLAS core to
+    # nodes started without it (on an AVX-512 host their OpenBLAS would pick its own).
+    finals = sorted((tmp_path / "res" / "spread").glob("scenario-*/*/checkpoint_*/result.json"))
+    assert finals
+    codes = {json.loads(f.read_text())["code"]["numerics"] for f in finals}
+    assert codes == {fingerprint.numerics()}
+    # Each worker pins as it starts, before its task can load NumPy: a task that imports
+    # nothing of aesweep (defined in the driver's __main__, so sent by value) finds the pin.
+    probe = subprocess.run(
+        [sys.executable, "-c", _WORKER_PIN_PROBE, cluster.address],
+        cwd=tmp_path,
+        env={k: v for k, v in cluster.client_env.items() if k != blas_core.CORE_VAR},
+        capture_output=True,
+        text=True,
+        timeout=HANG_S,
+    )
+    assert probe.returncode == 0, probe.stderr[-3000:]
+    assert json.loads(probe.stdout.splitlines()[-1]) == [blas_core.host_core(), False]
+
+
+_WORKER_PIN_PROBE = """import json, os, sys
+from aesweep import auth
+auth.prepare_client(joining=True)
+from aesweep import cluster
+import ray
+cluster.connect(sys.argv[1])
+def probe():
+    return [os.environ.get("OPENBLAS_CORETYPE"), "aesweep.trainable" in sys.modules]
+print(json.dumps(ray.get(ray.remote(probe).remote())))
+"""
 
 
 @pytest.mark.slow

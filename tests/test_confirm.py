@@ -243,6 +243,26 @@ def test_a_race_under_other_code_is_refused_before_ray_starts(tmp_path: Path) ->
     (line,) = proc.stderr.strip().splitlines()
     assert "ran under other code than the race" in line and "source_sha256 ffffffffffff" in line
     assert "Ray" not in proc.stdout and not (exp / "confirm.json").exists()
+    assert "ATEN_CPU_CAPABILITY" not in line  # the kernels compute alike: no such hint
+
+
+def test_a_refusal_for_other_kernels_names_the_settings_that_differ() -> None:
+    """The hint names what torch takes (lower case: it ignores "AVX2"), and NumPy's BLAS
+    core only where the act step (NumPy's) is what differs."""
+    code = code_fingerprint()
+    kernels = code["numerics_kernels"]
+    assert isinstance(kernels, dict)
+    act = {**code, "numerics_kernels": {**kernels, "act": "0" * 16}}
+    torch_only = {**code, "cpu_capability": "AVX2", "numerics_kernels": {**kernels, "learn": "x"}}
+    assert confirm.kernels_hint(code, code) == ""
+    hint = confirm.kernels_hint(act, code)
+    assert "OPENBLAS_CORETYPE" in hint and "ATEN_CPU_CAPABILITY" not in hint
+    hint = confirm.kernels_hint(torch_only, code)
+    assert "ATEN_CPU_CAPABILITY=avx2 " in hint and "OPENBLAS_CORETYPE" not in hint
+    old_plan = {k: v for k, v in torch_only.items() if not k.startswith("numerics")}
+    assert "ATEN_CPU_CAPABILITY=avx2 " in confirm.kernels_hint(
+        old_plan, {**code, "cpu_capability": "DEFAULT"}
+    )
 
 
 def test_adopted_code_pools_the_old_runs_only_after_a_check_of_the_cheapest(
