@@ -6,7 +6,7 @@ kernels, whose sums round otherwise than the Haswell (AVX2) kernels of an AVX2 h
 numerics battery told the two apart (``act`` 0b3b2c53 against a990e5fa), so results from
 the two kinds of host never pooled, and a race begun on one was refused on the other.
 torch's kernels compute alike on both (``learn``, ``adam``, ``ae_forward`` and
-``contractive`` agree natively).
+``contractive`` agree natively on session 20's AMD AVX-512 host; an Intel one is untried).
 
 :func:`pin` fixes the choice in code: ``OPENBLAS_CORETYPE=Haswell`` wherever the CPU has
 the instructions those kernels run (AVX2 and FMA; Linux's ``/proc/cpuinfo`` tells), set
