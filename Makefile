@@ -35,8 +35,11 @@ run-race: install
 test: install
 	$(BIN)/python -m pytest -q --durations=12
 
+# The Ray-free slow tests (simulations, fuzzing) each use one core: two at a time, then the
+# ones on Ray, one at a time.
 test-slow: install
-	$(BIN)/python -m pytest -q -m slow --durations=12
+	$(BIN)/python -m pytest -q -m "slow and ray_free" -n 2 --durations=12
+	$(BIN)/python -m pytest -q -m "slow and not ray_free" --durations=12
 
 lint: install
 	$(BIN)/ruff check .

@@ -12,6 +12,7 @@ import aesweep  # noqa: F401  (before torch: it pins NumPy's BLAS core before Nu
 import torch
 
 from tests import fake_envs
+from tests.ray_cluster import LocalCluster
 
 fake_envs.register()
 torch.set_num_threads(1)
@@ -44,3 +45,14 @@ def fresh_home(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     finally:
         os.environ.clear()
         os.environ.update(saved)
+
+
+@pytest.fixture(scope="session")
+def cluster() -> Iterator[LocalCluster]:
+    """The local Ray cluster the sweep and tracking tests share: one start (15-25 s) for
+    all of them. A test that needs other settings starts its own."""
+    c = LocalCluster(Path("/tmp") / f"aesweep-ray-{os.getpid()}")
+    try:
+        yield c
+    finally:
+        c.stop()

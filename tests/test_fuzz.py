@@ -147,6 +147,7 @@ def test_random_and_mutated_files_are_refused_in_one_line(tmp_path: Path, data: 
 
 
 @pytest.mark.slow
+@pytest.mark.ray_free
 @settings(SETTINGS, max_examples=LONG_EXAMPLES)
 @given(data=st.one_of(DOCUMENTS, mutated_specs()))
 def test_many_random_and_mutated_files(tmp_path: Path, data: Any) -> None:
@@ -227,6 +228,7 @@ def test_random_command_lines_are_refused_in_one_line(
 
 
 @pytest.mark.slow
+@pytest.mark.ray_free
 @settings(SETTINGS, max_examples=LONG_EXAMPLES)
 @given(argv=command_lines(), data=mutated_specs())
 def test_many_random_command_lines(tmp_path: Path, argv: list[str], data: dict[str, Any]) -> None:

@@ -90,7 +90,9 @@ def test_a_marginal_find_stops_but_does_not_end_the_search() -> None:
 
 
 @pytest.mark.slow
-def test_simulated_searches_hold_alpha_and_find_a_planted_region() -> None:
+@pytest.mark.ray_free
+@pytest.mark.parametrize(("name", "searches"), [("null", 500), ("planted", 400)])
+def test_simulated_searches_hold_alpha_and_find_a_planted_region(name: str, searches: int) -> None:
     """The shipped policy and reference set, by benchmarks/racing_search.py's simulation
     (the study's own per-seed noise): on a null surface, a false "better" in at most α
     of 500 searches; on a planted one (+2δ on a fifth of the space), found in ≥ 80 %
@@ -108,13 +110,12 @@ def test_simulated_searches_hold_alpha_and_find_a_planted_region() -> None:
         alpha=0.05,
         delta=DELTA,
     )
-    for name, searches in (("null", 500), ("planted", 400)):
-        rng = np.random.default_rng([28, len(name)])
-        truth = surface(name, rng.random((searches, 30, 2)))
-        deltas = truth[..., None] + rng.choice(noise, size=(searches, 30, MAX_SEEDS))
-        rows = racing_search(truth, deltas, shipped, signs=None)
-        false = sum(bool(r["false"]) for r in rows) / searches
-        if name == "null":
-            assert false <= 0.05  # (about 0.016: Bonferroni over 30 is loose)
-        else:
-            assert false <= 0.05 and np.mean([r["found"] for r in rows]) >= 0.8
+    rng = np.random.default_rng([28, len(name)])
+    truth = surface(name, rng.random((searches, 30, 2)))
+    deltas = truth[..., None] + rng.choice(noise, size=(searches, 30, MAX_SEEDS))
+    rows = racing_search(truth, deltas, shipped, signs=None)
+    false = sum(bool(r["false"]) for r in rows) / searches
+    if name == "null":
+        assert false <= 0.05  # (about 0.016: Bonferroni over 30 is loose)
+    else:
+        assert false <= 0.05 and np.mean([r["found"] for r in rows]) >= 0.8

@@ -13,7 +13,6 @@ import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -59,16 +58,6 @@ def spec_text(
         episodes=scaled_episodes(episodes, at_least=max(3, min(5, episodes))),
         sampler=sampler,
     )
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
-    ray_tmp = Path("/tmp") / f"aesweep-ray-{os.getpid()}"
-    c = LocalCluster(ray_tmp)
-    try:
-        yield c
-    finally:
-        c.stop()
 
 
 def aesweep(
@@ -664,7 +653,10 @@ baseline: false
 report_every: 5
 checkpoint_every: 10
 """
-        (tmp_path / "oom.yaml").write_text(text.replace("EPISODES", str(scaled_episodes(300))))
+        # Checkpoints at 10, 20, ...: the trial holds at the first, and its retry runs on
+        # from there (at least two checkpoints' worth, however the budget is scaled).
+        budget = scaled_episodes(40, at_least=20)
+        (tmp_path / "oom.yaml").write_text(text.replace("EPISODES", str(budget)))
         log = tmp_path / "driver.log"
         cmd = [sys.executable, "-m", "aesweep.cli", "run", "oom.yaml", "--storage-path", "res"]
         cmd += ["--address", cluster.address]
@@ -709,7 +701,7 @@ checkpoint_every: 10
         (trial,) = summary["trials"]
         assert trial["status"] == "TERMINATED" and trial["pid"] != pid
         final = json.loads(sorted(exp.glob("*/checkpoint_*/result.json"))[-1].read_text())
-        assert [len(r) for r in final["per_seed"]["returns"]] == [scaled_episodes(300)] * 2
+        assert [len(r) for r in final["per_seed"]["returns"]] == [budget] * 2
     finally:
         cluster.stop()
 
@@ -1167,7 +1159,7 @@ def test_a_killed_race_continues_to_the_same_decisions(
     assert proc.returncode == 0, proc.stderr[-3000:]
     # The calm race's own copy of the sweep, and its own (empty) baseline cache.
     shutil.copytree(tmp_path / "res" / "killed", tmp_path / "calm" / "killed")
-    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "30"]
+    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "8"]
     flags += ["--alpha", "0.45"]  # the least that lets 4 seeds decide; 2 cannot
     calm = on_cluster(cluster, "confirm", "calm/killed", *flags, cwd=tmp_path)
     assert calm.returncode == 0, calm.stderr[-3000:]

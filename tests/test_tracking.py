@@ -16,7 +16,6 @@ import subprocess
 import sys
 import time
 import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -112,15 +111,6 @@ class MLflowServer:
     def stop(self) -> None:
         os.killpg(self.proc.pid, signal.SIGTERM)
         self.proc.wait(timeout=60)
-
-
-@pytest.fixture()
-def cluster(tmp_path: Path) -> Iterator[LocalCluster]:
-    c = LocalCluster(Path("/tmp") / f"aesweep-track-{os.getpid()}")
-    try:
-        yield c
-    finally:
-        c.stop()
 
 
 @pytest.mark.slow
