@@ -32,14 +32,24 @@ run-race: install
 	$(BIN)/aesweep run search_spaces/smoke_race.yaml --name race-$(RUN_NAME)
 	$(BIN)/aesweep export aesweep_results/race-$(RUN_NAME) --out aesweep_results/race-$(RUN_NAME)/exported.yaml
 
-test: install
-	$(BIN)/python -m pytest -q --durations=12
+# The tests marked ray_free (no Ray, one core each) two at a time first, with NumPy's BLAS
+# on one thread (two threads each spin against each other: the slow ones took twice as
+# long), then the ones on Ray, one at a time: a test's Ray cluster has both cores. Both
+# parts run, whatever the first one's outcome.
+PYTEST := $(BIN)/python -m pytest -q --durations=12
+RAY_FREE := OPENBLAS_NUM_THREADS=1 $(PYTEST) -n 2 --dist worksteal
 
-# The Ray-free slow tests (simulations, fuzzing) each use one core: two at a time, then the
-# ones on Ray, one at a time.
+test: install
+	status=0; \
+	$(RAY_FREE) -m "not slow and ray_free" || status=$$?; \
+	$(PYTEST) -m "not slow and not ray_free" || status=$$?; \
+	exit $$status
+
 test-slow: install
-	$(BIN)/python -m pytest -q -m "slow and ray_free" -n 2 --durations=12
-	$(BIN)/python -m pytest -q -m "slow and not ray_free" --durations=12
+	status=0; \
+	$(RAY_FREE) -m "slow and ray_free" || status=$$?; \
+	$(PYTEST) -m "slow and not ray_free" || status=$$?; \
+	exit $$status
 
 lint: install
 	$(BIN)/ruff check .

@@ -19,6 +19,9 @@ from aesweep.autoencoder import (
 from aesweep.config import AEConfig
 from aesweep.nets import StackedMLP
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 @pytest.mark.parametrize("sizes", [(8, 64, 64, 2), (8, 64, 64, 4), (8, 64, 64, 12), (8, 16, 3)])
 def test_contractive_penalty_is_the_exact_squared_frobenius_norm(sizes: tuple[int, ...]) -> None:

@@ -8,7 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from aesweep import blas_core
+
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
 
 # A fresh interpreter: the core its OpenBLAS loaded, and what the kernels compute.
 _PROBE = """\

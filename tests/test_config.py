@@ -17,6 +17,9 @@ from aesweep.config import (
 from aesweep.space import load_trial_config
 from tests import fake_envs
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 EXAMPLE = """\
 seeds: 4
 scenario: {env_id: LunarLander-v3, obs_noise_std: 0.01}

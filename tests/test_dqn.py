@@ -11,6 +11,9 @@ from aesweep.config import TrialConfig
 from aesweep.dqn import HUGE_PAGE, DQNRun, advise_huge_pages, huge_page_span, train_dqn
 from aesweep.nets import StackedMLP
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def corridor_config(**overrides: object) -> TrialConfig:
     base = {

@@ -2,10 +2,14 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium.utils.env_checker import check_env
 
 from aesweep.config import ScenarioConfig
 from aesweep.env import FastDiscrete, GaussianObservationNoise, make_env
+
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
 
 
 def test_noisy_lunar_lander_passes_check_env() -> None:

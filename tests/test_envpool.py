@@ -13,6 +13,9 @@ from aesweep.dqn import train_dqn
 from aesweep.env import EnvPoolEnvs, NoiseRows, make_envs
 from aesweep.seeding import stream
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def lander(**overrides: object) -> TrialConfig:
     base = {

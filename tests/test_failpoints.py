@@ -16,6 +16,9 @@ import pytest
 from aesweep import failpoints
 from aesweep.failpoints import FailpointError
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def test_a_spec_switches_named_points_on_with_their_conditions() -> None:
     points = failpoints.parse("autoencoder=pause; mid-episode=pause@checkpoints>=1,episodes<9")

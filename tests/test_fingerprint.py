@@ -30,6 +30,9 @@ from aesweep.fingerprint import (
 )
 from aesweep.results import baseline_key
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def test_changing_a_line_of_the_dqn_changes_the_baseline_key(tmp_path: Path) -> None:
     trial = TrialConfig()
@@ -228,7 +231,6 @@ def test_the_code_a_result_was_computed_with() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.ray_free
 def test_native_and_avx2_kernels_give_every_per_seed_number_alike(tmp_path: Path) -> None:
     """#29 item 4: the code's numbers are the same natively and under
     ``ATEN_CPU_CAPABILITY=avx2``: an AE trial with its paired baseline, 2 seeds × 100

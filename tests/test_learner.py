@@ -6,6 +6,9 @@ import torch
 from aesweep.learner import QLearner
 from aesweep.nets import StackedAdam, StackedMLP, detached, q_turned, soft_update
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def autograd_step(
     online: list[torch.Tensor],

@@ -34,6 +34,9 @@ from aesweep.metrics import (
 )
 from aesweep.registry import DIRECTIONS, is_lower_better
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 # N = 600 episodes of LunarLander (1000 steps at most): C = 600,000.
 BUDGET = Censoring(episodes=600, step_ceiling=600_000)
 

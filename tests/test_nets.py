@@ -8,6 +8,9 @@ import torch
 
 from aesweep.nets import StackedAdam, StackedMLP, flush_denormals, numpy_views, soft_update
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def gens(k: int) -> list[torch.Generator]:
     return [torch.Generator().manual_seed(100 + i) for i in range(k)]

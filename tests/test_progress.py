@@ -7,6 +7,9 @@ import pytest
 
 from aesweep.progress import Sample, format_duration, time_left
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def trial(lengths: np.ndarray, agents: int, speed: float, every: int) -> list[Sample]:
     """The samples a trial reports every ``every`` episodes: per-agent episode lengths

@@ -29,6 +29,9 @@ from aesweep.race import (
     spent_rows,
 )
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 CONFIRM_RUNS = Path(__file__).resolve().parents[1] / "docs/results/optuna/confirm_runs.jsonl"
 MAX_SEEDS = 64
 # Races a case in the slow suite's simulations: 2,500 keeps `make test-slow` inside CI's
@@ -218,13 +221,11 @@ def test_null_races_make_false_decisions_at_most_alpha_fast() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.ray_free
 def test_null_races_make_false_decisions_at_most_alpha() -> None:
     assert_at_most_alpha(false_decision_rates(races=SLOW_RACES, seed=11), 0.05)
 
 
 @pytest.mark.slow
-@pytest.mark.ray_free
 def test_null_races_under_the_new_default_make_false_decisions_at_most_alpha() -> None:
     new = false_decision_rates(SLOW_RACES, 13, race.DEFAULT_SPENDING, (race.DEFAULT_ROUND_SEEDS,))
     assert_at_most_alpha(new, 0.05)
@@ -271,7 +272,6 @@ def test_power_against_a_true_plus_20_fast(
 
 
 @pytest.mark.slow
-@pytest.mark.ray_free
 @pytest.mark.parametrize(
     ("alpha", "round_seeds", "at_least", "median_at_most"),
     [*POWER_CASES, (0.05 / 7, 8, 0.55, 56), (0.05 / 7, 16, 0.55, 64)],

@@ -8,6 +8,9 @@ import pytest
 from aesweep import racing
 from aesweep.racing import Standing
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 
 def policy(**kw: object) -> racing.RacingPolicy:
     settings: dict[str, object] = dict(
@@ -90,7 +93,6 @@ def test_a_marginal_find_stops_but_does_not_end_the_search() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.ray_free
 @pytest.mark.parametrize(("name", "searches"), [("null", 500), ("planted", 400)])
 def test_simulated_searches_hold_alpha_and_find_a_planted_region(name: str, searches: int) -> None:
     """The shipped policy and reference set, by benchmarks/racing_search.py's simulation

@@ -10,6 +10,9 @@ from optuna.distributions import CategoricalDistribution, FloatDistribution, Int
 
 from aesweep.search import ORDINAL_ATTR, OptunaSearcher
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 SPACES = {
     "random": {"a": IntDistribution(2, 8), "b": FloatDistribution(1e-6, 1e-2, log=True)},
     "qmc": {"a": IntDistribution(2, 8), "b": FloatDistribution(1e-6, 1e-2, log=True)},

@@ -5,10 +5,14 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 
 from aesweep.config import ScenarioConfig, TrialConfig
 from aesweep.env import make_env
 from aesweep.seeding import STREAMS, agent_seed, stream
+
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
 
 
 def test_trials_with_neighbouring_seeds_share_no_agent_and_no_stream() -> None:

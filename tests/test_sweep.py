@@ -1159,7 +1159,7 @@ def test_a_killed_race_continues_to_the_same_decisions(
     assert proc.returncode == 0, proc.stderr[-3000:]
     # The calm race's own copy of the sweep, and its own (empty) baseline cache.
     shutil.copytree(tmp_path / "res" / "killed", tmp_path / "calm" / "killed")
-    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "8"]
+    flags = ["--top", "2", "--round-seeds", "2", "--max-seeds", "4", "--episodes", "30"]
     flags += ["--alpha", "0.45"]  # the least that lets 4 seeds decide; 2 cannot
     calm = on_cluster(cluster, "confirm", "calm/killed", *flags, cwd=tmp_path)
     assert calm.returncode == 0, calm.stderr[-3000:]

@@ -11,6 +11,9 @@ import pytest
 from aesweep import tunefiles
 from aesweep.results import trial_states
 
+# Starts no Ray and uses one core: `make test` runs these files two at a time.
+pytestmark = pytest.mark.ray_free
+
 STATE = "experiment_state-2026-12-21_06-00-00.json"
 SEARCHER = "searcher-state-2026-12-21_06-00-00.pkl"
 GENERATOR = "search_gen_state-2026-12-21_06-00-00.json"  # a pickle, whatever its name
