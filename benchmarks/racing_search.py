@@ -15,7 +15,8 @@ designs (no sampler learns here: that is the same handicap for both), 30 by each
   each config decided after each of its rounds at α/``num_samples``, at most 2 a round,
   dropped below δ/2, the search over at its first config decided better.
 
-Per search: whether a config of the planted region (true Δ = +2δ) was decided better
+Per search: whether a config of the planted region (true Δ = +2δ, or +Kδ for a surface
+``planted:K``) was decided better
 (found), whether any config of true Δ ≤ 0 was (a false find), and the seed-episodes
 spent (every run, the baseline's once per seed block, included). Also the seeds a +2δ
 config takes to be decided under each spending function at the racing search's α.
@@ -51,13 +52,18 @@ SEARCH_EPISODES, RACE_EPISODES = 600, 1000
 
 
 def surface(name: str, points: np.ndarray) -> np.ndarray:
-    """True Δ at each point (shape (..., 2) → (...))."""
+    """True Δ at each point (shape (..., 2) → (...)).
+
+    ``planted`` puts a fifth of the square at +2δ; ``planted:K`` at +Kδ (``planted:1``:
+    an effect of δ, what a race is powered for), the rest from 0 down to −δ either way.
+    """
     x, y = points[..., 0], points[..., 1]
     if name == "null":
         return np.zeros(x.shape)
-    if name == "planted":  # a fifth of the square at +2δ, the rest from 0 down to −δ
+    kind, _, height = name.partition(":")
+    if kind == "planted":
         inside = (x >= 0.6) & (y >= 0.5)
-        return np.where(inside, 2 * DELTA, -DELTA * (1 - y))
+        return np.where(inside, float(height or 2) * DELTA, -DELTA * (1 - y))
     raise ValueError(name)
 
 
