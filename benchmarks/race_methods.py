@@ -36,6 +36,9 @@ import warnings
 from collections import defaultdict
 from pathlib import Path
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import numpy as np
 from scipy import optimize, special, stats
 

@@ -16,6 +16,9 @@ import json
 import sys
 from pathlib import Path
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import numpy as np
 
 from aesweep import race

@@ -21,6 +21,9 @@ import json
 import time
 from pathlib import Path
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import numpy as np
 
 from aesweep import race

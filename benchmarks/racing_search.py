@@ -37,6 +37,9 @@ import sys
 import time
 from pathlib import Path
 
+import aesweep  # noqa: F401  (first: it pins NumPy's BLAS core, aesweep/blas_core.py)
+
+# isort: split
 import numpy as np
 
 from aesweep import race, racing
